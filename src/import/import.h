@@ -1,0 +1,69 @@
+// Turning foreign files into our volume format. Each importer reads its input in bounded memory
+// and feeds VolumeWriter; this header is the one entry point the CLI calls.
+#pragma once
+#include <array>
+#include <cstdint>
+#include <optional>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "volume/volume_writer.h"
+
+namespace matryoshka {
+
+enum class ImportFormat { automatic, raw, nrrd, voreen, vdb, hdf5 };
+std::optional<ImportFormat> parse_import_format(const std::string& name);
+const char* import_format_name(ImportFormat format);
+// Guesses from the extension, then from the first bytes (NRRD magic, HDF5 signature, VDB magic).
+ImportFormat detect_import_format(const std::string& path);
+
+struct ImportOptions {
+  ImportFormat format = ImportFormat::automatic;
+  // Output layout.
+  uint32_t brick_edge = kDefaultBrickEdge;
+  BrickEncoding encoding = BrickEncoding::raw;
+  int zstd_level = 3;
+  uint64_t memory_budget = 1ull << 30;  // bytes the importer may hold at once
+  // Headerless raw input.
+  std::optional<Dims> dims;
+  std::optional<VoxelType> type;  // raw: the input type; vdb: the output type
+  bool big_endian = false;
+  std::optional<std::array<double, 3>> spacing;  // overrides what the file says
+  uint64_t skip_bytes = 0;
+  // OpenVDB.
+  std::string grid;  // empty = the only scalar grid, or an error listing them
+  std::optional<std::array<int64_t, 6>> bbox;  // inclusive index box x0 y0 z0 x1 y1 z1
+  std::optional<std::array<double, 2>> range;  // quantisation range for u8/u16 output
+  bool magnitude = false;                      // vec3 grids: convert |v|
+  // HDF5.
+  std::string dataset;
+  bool order_xyz = false;  // first HDF5 axis is x (default: last axis is x)
+  std::optional<uint64_t> index;  // 4D datasets: the component / time index
+};
+
+struct ImportReport {
+  std::string input, output;
+  ImportFormat format = ImportFormat::automatic;
+  Dims dims{0, 0, 0};
+  VoxelType type = VoxelType::u8;
+  uint64_t bytes_written = 0;
+  double seconds = 0;
+};
+
+ImportReport import_volume(const std::string& input, const std::string& output, const ImportOptions& options);
+
+// Importer entry points (one per format, in <format>_import.cpp).
+void import_raw(const std::string& input, const std::string& output, const ImportOptions& options);
+void import_nrrd(const std::string& input, const std::string& output, const ImportOptions& options);
+void import_voreen(const std::string& input, const std::string& output, const ImportOptions& options);
+void import_vdb(const std::string& input, const std::string& output, const ImportOptions& options);
+void import_hdf5(const std::string& input, const std::string& output, const ImportOptions& options);
+
+// `matryoshka info` for foreign containers: the grids of a .vdb, the datasets of an .h5.
+nlohmann::json describe_vdb(const std::string& path);
+nlohmann::json describe_hdf5(const std::string& path);
+bool have_vdb_support();
+bool have_hdf5_support();
+
+}  // namespace matryoshka
