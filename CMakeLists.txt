@@ -89,6 +89,11 @@ if(MATRYOSHKA_BUILD_TESTS)
   enable_testing()
   find_package(GTest REQUIRED)
   file(GLOB test_sources CONFIGURE_DEPENDS tests/*.cpp tests/cli/*.cpp)
+  # Developers working on one area may build a subset: -DMATRYOSHKA_TEST_FILTER="interval_tree|render".
+  set(MATRYOSHKA_TEST_FILTER "" CACHE STRING "Regex of test files to build (empty = all)")
+  if(MATRYOSHKA_TEST_FILTER)
+    list(FILTER test_sources INCLUDE REGEX "(test_support|${MATRYOSHKA_TEST_FILTER})")
+  endif()
   add_executable(matryoshka_tests ${test_sources})
   target_link_libraries(matryoshka_tests PRIVATE matryoshka_lib GTest::gtest GTest::gtest_main)
   target_compile_definitions(matryoshka_tests PRIVATE

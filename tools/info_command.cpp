@@ -8,6 +8,8 @@
 #include "import/import.h"
 #include "volume/volume.h"
 #include "volume/volume_info.h"
+#include "tree/interval_tree.h"
+#include "tree/tree_info.h"
 
 namespace matryoshka {
 
@@ -52,6 +54,8 @@ void register_info_command(CLI::App& app, CommandSet& commands) {
       Volume volume(args->path);
       if (args->verify) volume.verify_all();
       j = describe_volume(volume);
+    } else if (is_tree_file(args->path)) {
+      j = describe_tree_file(args->path, args->verify);
     } else {
       const ImportFormat format = detect_import_format(args->path);
       if (format == ImportFormat::vdb) j = describe_vdb(args->path);

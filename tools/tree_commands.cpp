@@ -1,8 +1,93 @@
-// tree subcommands.
+// preprocess, query.
+#include <cstdio>
+
 #include "commands.h"
+#include "core/error.h"
+#include "core/parallel.h"
+#include "tree/interval_tree.h"
+#include "tree/query_plan.h"
+#include "tree/tree_build.h"
+#include "volume/volume.h"
 
 namespace matryoshka {
 
-void register_tree_commands(CLI::App& app, CommandSet& commands) {}
+void register_tree_commands(CLI::App& app, CommandSet& commands) {
+  {
+    auto* sub = app.add_subcommand("preprocess", "Build an interval tree file for a volume");
+    struct Args {
+      std::string volume, output, tree = "ordered";
+      uint64_t memory = 0;
+      int threads = 0;
+      std::vector<double> range;
+      bool json = false;
+    };
+    auto args = std::make_shared<Args>();
+    sub->add_option("volume", args->volume, "Volume file")->required();
+    sub->add_option("-o,--output", args->output, "Tree file to write")->required();
+    sub->add_option("--tree", args->tree, "normal | grouped | ordered")->capture_default_str();
+    sub->add_option("--memory", args->memory, "Memory budget in bytes (default: a quarter of RAM)");
+    sub->add_option("--threads", args->threads, "Worker threads (0 = all cores)");
+    sub->add_option("--range", args->range, "Keep only cells that can be active for isovalues in LO HI")->expected(2);
+    sub->add_flag("--json", args->json, "Print the build report as JSON");
+    commands.add(sub, [args] {
+      TreeBuildOptions o;
+      if (!parse_tree_variant(args->tree, o.variant))
+        throw Error("unknown tree '" + args->tree + "': expected normal, grouped or ordered", 2);
+      o.memory_budget = args->memory;
+      o.threads = args->threads;
+      if (!args->range.empty()) {
+        o.range_low = args->range[0];
+        o.range_high = args->range[1];
+      }
+      Volume volume(args->volume);
+      const TreeBuildReport r = build_tree(volume, args->output, o);
+      if (args->json) print_json(r.to_json());
+      else
+        std::fprintf(stderr, "wrote %s: %s tree, %llu records, %.3f bytes/cell, %.2fs (%.1f M cells/s), peak RSS %.1f MiB\n",
+                     r.output.c_str(), tree_variant_name(r.variant), (unsigned long long)r.records,
+                     r.cells ? double(r.tree_bytes) / double(r.cells) : 0.0, r.seconds,
+                     r.seconds > 0 ? double(r.cells) / r.seconds / 1e6 : 0.0, double(r.peak_resident_bytes) / (1 << 20));
+      return 0;
+    });
+  }
+  {
+    auto* sub = app.add_subcommand("query", "Find the active cells of one or many isovalues");
+    struct Args {
+      std::string tree, volume;
+      std::vector<double> isovalues;
+      bool all = false, json = false;
+      uint32_t count = 256;
+    };
+    auto args = std::make_shared<Args>();
+    sub->add_option("tree", args->tree, "Tree file")->required();
+    sub->add_option("--volume", args->volume, "Volume file (default: the tree's name without .tree + .vol, or as recorded)");
+    sub->add_option("--isovalue,-q", args->isovalues, "Isovalue (repeatable)");
+    sub->add_flag("--all", args->all, "Every integer value of a u8 volume, else --count evenly spaced values");
+    sub->add_option("--count", args->count, "With --all on non-u8 volumes: how many values")->capture_default_str();
+    sub->add_flag("--json", args->json, "Print JSON");
+    commands.add(sub, [args] {
+      IntervalTree tree(args->tree);
+      const std::string volume_path = args->volume.empty() ? default_volume_for_tree(args->tree) : args->volume;
+      Volume volume(volume_path);
+      tree.check_volume(volume);
+      std::vector<double> isovalues = args->isovalues;
+      if (args->all) {
+        const auto all = all_isovalues(volume, args->count);
+        isovalues.insert(isovalues.end(), all.begin(), all.end());
+      }
+      if (isovalues.empty()) throw Error("query needs --isovalue Q or --all", 2);
+      const QueryRun run = run_queries(tree, volume, isovalues);
+      if (args->json) {
+        print_json(run.to_json(tree));
+      } else {
+        for (const QueryStats& s : run.queries)
+          std::printf("isovalue %-10g active cells %-12llu cells tested %-12llu %.6f s\n", s.isovalue,
+                      (unsigned long long)s.active_cells, (unsigned long long)s.cells_tested, s.seconds);
+        std::printf("total %.6f s\n", run.total_seconds);
+      }
+      return 0;
+    });
+  }
+}
 
 }  // namespace matryoshka

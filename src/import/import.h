@@ -18,6 +18,16 @@ const char* import_format_name(ImportFormat format);
 // Guesses from the extension, then from the first bytes (NRRD magic, HDF5 signature, VDB magic).
 ImportFormat detect_import_format(const std::string& path);
 
+// What the OpenVDB and HDF5 importers did, for tests and benchmarks (ImportOptions::statistics).
+struct ImportStatistics {
+  uint64_t peak_buffer_bytes = 0;  // most bytes of importer-held voxel buffers alive at once
+  uint64_t planned_budget = 0;     // the memory budget the importer planned against
+  uint64_t reads = 0;              // hyperslab reads (HDF5) or brick batches (OpenVDB)
+  std::string object;              // the grid or dataset imported
+  std::string source_type;         // e.g. "float", "vec3s", "u64 little-endian"
+  double source_min = 0, source_max = 0;  // quantisation range used (OpenVDB u8/u16 output)
+};
+
 struct ImportOptions {
   ImportFormat format = ImportFormat::automatic;
   // Output layout.
@@ -40,6 +50,8 @@ struct ImportOptions {
   std::string dataset;
   bool order_xyz = false;  // first HDF5 axis is x (default: last axis is x)
   std::optional<uint64_t> index;  // 4D datasets: the component / time index
+  // When set, the OpenVDB and HDF5 importers report what they did here.
+  ImportStatistics* statistics = nullptr;
 };
 
 struct ImportReport {

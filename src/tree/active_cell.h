@@ -1,0 +1,17 @@
+// The unit that flows from extraction to rendering: one active cell, named by its lowest corner.
+#pragma once
+#include <cstdint>
+#include <functional>
+#include <span>
+
+namespace matryoshka {
+
+struct ActiveCell {
+  uint32_t x, y, z;
+  friend bool operator==(const ActiveCell&, const ActiveCell&) = default;
+};
+
+// Receives active cells in batches (a few thousand at a time) as the query finds them.
+using ActiveCellSink = std::function<void(std::span<const ActiveCell>)>;
+
+}  // namespace matryoshka

@@ -1,0 +1,162 @@
+// Brute-force scans. The table scan tests 64 cells at a time into a bit mask (which the compiler
+// vectorises), then walks the set bits, so the cost per inactive cell is a compare or two.
+#include "tree/brute_force.h"
+
+#include <tbb/parallel_for.h>
+
+#include <bit>
+#include <cmath>
+#include <cstring>
+
+#include "tree/cell_range.h"
+
+namespace matryoshka {
+
+uint64_t scan_volume_for_active_cells(const Volume& volume, double q, const ActiveCellSink& sink) {
+  const Dims cells = volume.cell_dims();
+  const BrickGrid& grid = volume.grid();
+  uint64_t total = 0;
+  std::vector<ActiveCell> batch;
+  batch.reserve(4096);
+  auto flush = [&] {
+    if (!batch.empty()) {
+      total += batch.size();
+      sink(std::span<const ActiveCell>(batch.data(), batch.size()));
+      batch.clear();
+    }
+  };
+  dispatch_voxel_type(volume.type(), [&](auto tag) {
+    using T = decltype(tag);
+    for (uint64_t b = 0; b < grid.brick_count(); ++b) {
+      const BrickView view = volume.brick(b);
+      const BrickCells<T> bc(view);
+      const auto o = view.origin;
+      const uint64_t x1 = std::min<uint64_t>(o[0] + grid.edge, cells[0]);
+      const uint64_t y1 = std::min<uint64_t>(o[1] + grid.edge, cells[1]);
+      const uint64_t z1 = std::min<uint64_t>(o[2] + grid.edge, cells[2]);
+      for (uint64_t z = o[2]; z < z1; ++z)
+        for (uint64_t y = o[1]; y < y1; ++y)
+          for (uint64_t x = o[0]; x < x1; ++x) {
+            const CellRange<T> r = bc.cell(x - o[0], y - o[1], z - o[2]);
+            if (double(r.min) <= q && q <= double(r.max)) {
+              batch.push_back({uint32_t(x), uint32_t(y), uint32_t(z)});
+              if (batch.size() == 4096) flush();
+            }
+          }
+    }
+  });
+  flush();
+  return total;
+}
+
+CellRangeTable::CellRangeTable(const Volume& volume) : type_(volume.type()), cells_(volume.cell_dims()) {
+  const uint64_t n = cells_[0] * cells_[1] * cells_[2];
+  const uint32_t vs = voxel_size(type_);
+  minimum_.resize(n * vs);
+  maximum_.resize(n * vs);
+  const BrickGrid& grid = volume.grid();
+  dispatch_voxel_type(type_, [&](auto tag) {
+    using T = decltype(tag);
+    T* mn = reinterpret_cast<T*>(minimum_.data());
+    T* mx = reinterpret_cast<T*>(maximum_.data());
+    tbb::parallel_for(uint64_t(0), grid.brick_count(), [&](uint64_t b) {
+      const BrickView view = volume.brick(b);
+      const BrickCells<T> bc(view);
+      const auto o = view.origin;
+      const uint64_t x1 = std::min<uint64_t>(o[0] + grid.edge, cells_[0]);
+      const uint64_t y1 = std::min<uint64_t>(o[1] + grid.edge, cells_[1]);
+      const uint64_t z1 = std::min<uint64_t>(o[2] + grid.edge, cells_[2]);
+      for (uint64_t z = o[2]; z < z1; ++z)
+        for (uint64_t y = o[1]; y < y1; ++y)
+          for (uint64_t x = o[0]; x < x1; ++x) {
+            const CellRange<T> r = bc.cell(x - o[0], y - o[1], z - o[2]);
+            const uint64_t i = (z * cells_[1] + y) * cells_[0] + x;
+            mn[i] = r.min;
+            mx[i] = r.max;
+          }
+    });
+  });
+}
+
+namespace {
+
+// The test as the type sees it: integer volumes compare against floor/ceil of q, exactly.
+template <typename T>
+void bounds(double q, T& low_bound, T& high_bound, bool& possible) {
+  possible = true;
+  if constexpr (std::is_integral_v<T>) {
+    const double lo = std::floor(q), hi = std::ceil(q);
+    if (lo < double(std::numeric_limits<T>::lowest()) || hi > double(std::numeric_limits<T>::max())) {
+      possible = false;
+      return;
+    }
+    low_bound = T(lo);   // active: min <= floor(q)
+    high_bound = T(hi);  // and max >= ceil(q)
+  } else {
+    low_bound = T(q);
+    high_bound = T(q);
+    if (double(low_bound) != q) possible = false;  // q not representable: compare in double instead
+  }
+}
+
+template <typename T, typename Emit>
+uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, double q, Emit&& emit) {
+  T lo, hi;
+  bool possible;
+  bounds<T>(q, lo, hi, possible);
+  uint64_t count = 0;
+  if (!possible) {
+    for (uint64_t i = 0; i < n; ++i)
+      if (double(mn[i]) <= q && q <= double(mx[i])) ++count, emit(i);
+    return count;
+  }
+  uint64_t i = 0;
+  for (; i + 64 <= n; i += 64) {
+    uint64_t mask = 0;
+    for (int k = 0; k < 64; ++k) mask |= uint64_t((mn[i + k] <= lo) & (mx[i + k] >= hi)) << k;
+    while (mask) {
+      const int k = std::countr_zero(mask);
+      mask &= mask - 1;
+      ++count;
+      emit(i + uint64_t(k));
+    }
+  }
+  for (; i < n; ++i)
+    if (mn[i] <= lo && mx[i] >= hi) ++count, emit(i);
+  return count;
+}
+
+}  // namespace
+
+uint64_t CellRangeTable::scan(double q, const ActiveCellSink& sink) const {
+  const uint64_t n = cells_[0] * cells_[1] * cells_[2];
+  std::vector<ActiveCell> batch;
+  batch.reserve(4096);
+  const uint64_t cx = cells_[0], cxy = cells_[0] * cells_[1];
+  auto emit = [&](uint64_t i) {
+    const uint64_t z = i / cxy, rest = i - z * cxy, y = rest / cx, x = rest - y * cx;
+    batch.push_back({uint32_t(x), uint32_t(y), uint32_t(z)});
+    if (batch.size() == 4096) {
+      sink(std::span<const ActiveCell>(batch.data(), batch.size()));
+      batch.clear();
+    }
+  };
+  const uint64_t total = dispatch_voxel_type(type_, [&](auto tag) {
+    using T = decltype(tag);
+    return scan_typed<T>(reinterpret_cast<const T*>(minimum_.data()), reinterpret_cast<const T*>(maximum_.data()), n,
+                         q, emit);
+  });
+  if (!batch.empty()) sink(std::span<const ActiveCell>(batch.data(), batch.size()));
+  return total;
+}
+
+uint64_t CellRangeTable::count(double q) const {
+  const uint64_t n = cells_[0] * cells_[1] * cells_[2];
+  return dispatch_voxel_type(type_, [&](auto tag) {
+    using T = decltype(tag);
+    return scan_typed<T>(reinterpret_cast<const T*>(minimum_.data()), reinterpret_cast<const T*>(maximum_.data()), n,
+                         q, [](uint64_t) {});
+  });
+}
+
+}  // namespace matryoshka

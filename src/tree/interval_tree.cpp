@@ -1,0 +1,386 @@
+// The query: a descent of the implicit tree in which each node contributes a prefix of its low
+// list (q below the centre), of its high list (q above), or all of it (q on the centre). Buckets
+// tell where a prefix ends without reading any entry; only entries whose codes cannot decide
+// (mixed buckets, float codes on the boundary) and the cells of groups are tested against voxels.
+#include "tree/interval_tree.h"
+
+#include <bit>
+#include <chrono>
+#include <cstring>
+#include <fstream>
+#include <vector>
+
+#include "core/byte_order.h"
+#include "core/checksum.h"
+#include "core/error.h"
+#include "tree/cell_range.h"
+#include "tree/tree_shape.h"
+#include "volume/brick_accessor.h"
+
+namespace matryoshka {
+
+nlohmann::json QueryStats::to_json() const {
+  return {{"isovalue", isovalue}, {"active_cells", active_cells}, {"cells_tested", cells_tested},
+          {"entries", entries}, {"nodes_visited", nodes_visited}, {"seconds", seconds}};
+}
+
+bool is_tree_file(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  char magic[8] = {0};
+  in.read(magic, 8);
+  return in.gcount() == 8 && std::memcmp(magic, kTreeMagic, 8) == 0;
+}
+
+IntervalTree::IntervalTree(const std::string& path) : file_(path) {
+  header_ = decode_tree_header(file_.data(), file_.size(), path);
+  for (int s = 0; s < kFirstChunkedSection; ++s) {
+    const SectionEntry& e = header_.sections[s];
+    if (crc32(file_.data() + e.offset, e.bytes) != e.crc)
+      fail_format(path, std::string("section.") + tree_section_name(s) + ".crc", 144 + 24 * s + 16,
+                  "the CRC of the section", "a mismatch (tree corrupted)");
+  }
+  if (header_.code_mode == 0) {
+    codes_ = ValueCodes::integer(header_.code_offset, header_.code_count);
+  } else {
+    std::vector<double> b(header_.code_count);
+    const uint8_t* p = file_.data() + header_.sections[kSectionBoundaries].offset;
+    for (uint32_t i = 0; i < header_.code_count; ++i) {
+      b[i] = load_le<double>(p + 8 * uint64_t(i));
+      if (!std::isfinite(b[i]) || (i > 0 && !(b[i] > b[i - 1])))
+        fail_format(path, "boundaries", header_.sections[kSectionBoundaries].offset + 8 * i,
+                    "finite, strictly increasing values", "other values");
+    }
+    codes_ = ValueCodes::from_boundaries(std::move(b));
+  }
+  // Node and bucket ranges must stay inside their arrays; checked once here so the query need not.
+  const uint64_t bucket_count = header_.sections[kSectionBuckets].bytes / kBucketRecordSize;
+  uint64_t expected_start = 0;
+  for (uint32_t p = 1; p <= header_.code_count; ++p) {
+    const NodeRecord n = node(p);
+    const uint64_t at = header_.sections[kSectionNodes].offset + uint64_t(p - 1) * kNodeRecordSize;
+    if (n.start != expected_start || n.count > header_.record_count - n.start)
+      fail_format(path, "node[" + std::to_string(p - 1) + "].start/count", at, "contiguous ranges inside the lists",
+                  std::to_string(n.start) + "+" + std::to_string(n.count));
+    expected_start += n.count;
+    if (n.low_bucket_begin > bucket_count || n.low_bucket_count > bucket_count - n.low_bucket_begin ||
+        n.high_bucket_begin > bucket_count || n.high_bucket_count > bucket_count - n.high_bucket_begin ||
+        n.constant_begin > n.count || n.constant_count > n.count - n.constant_begin)
+      fail_format(path, "node[" + std::to_string(p - 1) + "].buckets", at + 16, "ranges inside the bucket array",
+                  "out-of-range values");
+    for (int list = 0; list < 2; ++list) {
+      const uint64_t begin = list == 0 ? n.low_bucket_begin : n.high_bucket_begin;
+      const uint64_t count = list == 0 ? n.low_bucket_count : n.high_bucket_count;
+      uint64_t previous = 0;
+      for (uint64_t b = begin; b < begin + count; ++b) {
+        const BucketRecord r = bucket(b);
+        if (r.end < previous || r.end > n.count || r.first_code >= header_.code_count || r.last_code >= header_.code_count)
+          fail_format(path, "bucket[" + std::to_string(b) + "]",
+                      header_.sections[kSectionBuckets].offset + b * kBucketRecordSize, "increasing ends within the node",
+                      "out-of-range values");
+        previous = r.end;
+      }
+      if (count > 0 && previous != n.count)
+        fail_format(path, "node[" + std::to_string(p - 1) + "] buckets", at, "buckets covering the node's list",
+                    "a gap");
+    }
+  }
+  if (expected_start != header_.record_count)
+    fail_format(path, "nodes", header_.sections[kSectionNodes].offset, std::to_string(header_.record_count) + " entries",
+                std::to_string(expected_start));
+  uint64_t k = 0;
+  for (int s = kFirstChunkedSection; s < kSectionCount; ++s) {
+    chunk_index_base_[s] = k;
+    k += (header_.sections[s].bytes + header_.chunk_bytes - 1) / header_.chunk_bytes;
+  }
+  chunk_total_ = k;
+  chunk_verified_ = std::make_unique<std::atomic<uint8_t>[]>(k);
+  for (uint64_t i = 0; i < k; ++i) chunk_verified_[i].store(0, std::memory_order_relaxed);
+}
+
+IntervalTree::~IntervalTree() = default;
+
+uint64_t IntervalTree::cell_count() const {
+  return (header_.dims[0] - 1) * (header_.dims[1] - 1) * (header_.dims[2] - 1);
+}
+
+NodeRecord IntervalTree::node(uint32_t position) const {
+  return decode_node(file_.data() + header_.sections[kSectionNodes].offset + uint64_t(position - 1) * kNodeRecordSize);
+}
+
+BucketRecord IntervalTree::bucket(uint64_t index) const {
+  return decode_bucket(file_.data() + header_.sections[kSectionBuckets].offset + index * kBucketRecordSize);
+}
+
+void IntervalTree::check_volume(const Volume& volume) const {
+  if (volume.dims() != header_.dims || volume.type() != header_.voxel_type ||
+      volume.fingerprint() != header_.volume_fingerprint || volume.file_size() != header_.volume_file_size)
+    throw Error(path() + ": this tree was built from a different volume than " + volume.path() +
+                " (dims, type or content differ); run 'matryoshka preprocess' on it again");
+}
+
+void IntervalTree::ensure_verified(int section, uint64_t byte_begin, uint64_t byte_end) const {
+  const uint64_t chunk = header_.chunk_bytes;
+  const SectionEntry& e = header_.sections[section];
+  if (byte_end > e.bytes) byte_end = e.bytes;
+  if (byte_begin >= byte_end) return;
+  for (uint64_t c = byte_begin / chunk; c <= (byte_end - 1) / chunk; ++c) {
+    const uint64_t k = chunk_index_base_[section] + c;
+    if (chunk_verified_[k].load(std::memory_order_acquire)) continue;
+    const uint64_t begin = c * chunk, n = std::min(chunk, e.bytes - begin);
+    const uint32_t stored = load_le<uint32_t>(file_.data() + header_.sections[kSectionChunkCrcs].offset + 4 * k);
+    if (crc32(file_.data() + e.offset + begin, n) != stored)
+      fail_format(path(), std::string("section.") + tree_section_name(section) + " chunk " + std::to_string(c),
+                  e.offset + begin, "the chunk's CRC", "a mismatch (tree corrupted)");
+    chunk_verified_[k].store(1, std::memory_order_release);
+  }
+}
+
+void IntervalTree::verify_all() const {
+  for (int s = kFirstChunkedSection; s < kSectionCount; ++s) ensure_verified(s, 0, header_.sections[s].bytes);
+}
+
+// One query's state: the tree, the volume, the isovalue, the output batch.
+class TreeQuery {
+ public:
+  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink)
+      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink) {
+    const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant);
+    bits_ = g.bits;
+    ref_mask_ = header_.ref_bytes >= 8 ? ~0ull : ((1ull << (8 * header_.ref_bytes)) - 1);
+    cells_ = volume.cell_dims();
+    edge_ = volume.grid().edge;
+    batch_.reserve(kBatch);
+    const uint8_t* base = tree.file_.data();
+    refs_[0] = base + header_.sections[kSectionLowRefs].offset;
+    refs_[1] = base + header_.sections[kSectionHighRefs].offset;
+    orders_[0] = base + header_.sections[kSectionLowOrders].offset;
+    orders_[1] = base + header_.sections[kSectionHighOrders].offset;
+  }
+
+  template <typename T>
+  QueryStats run();
+
+ private:
+  static constexpr size_t kBatch = 4096;
+  void emit(uint32_t x, uint32_t y, uint32_t z) {
+    batch_.push_back({x, y, z});
+    if (batch_.size() == kBatch) flush();
+  }
+  void flush() {
+    if (!batch_.empty()) {
+      stats_.active_cells += batch_.size();
+      sink_(std::span<const ActiveCell>(batch_.data(), batch_.size()));
+      batch_.clear();
+    }
+  }
+  uint64_t ref(int list, uint64_t index) const {
+    uint64_t v;
+    std::memcpy(&v, refs_[list] + index * header_.ref_bytes, 8);
+    return v & ref_mask_;
+  }
+  uint32_t order(int list, uint64_t index) const {
+    uint32_t v = 0;
+    std::memcpy(&v, orders_[list] + index * kOrderBytes, kOrderBytes);
+    return v;
+  }
+  void unpack(uint64_t v, uint64_t& x, uint64_t& y, uint64_t& z) const {
+    x = v & ((1ull << bits_[0]) - 1);
+    y = (v >> bits_[0]) & ((1ull << bits_[1]) - 1);
+    z = v >> (bits_[0] + bits_[1]);
+  }
+  // list 0 = low (case A), 1 = high (case B), 2 = whole node (case C, read through the low list).
+  template <typename T>
+  void entries(int list, uint64_t begin, uint64_t end, bool test);
+  template <typename T>
+  void constant_groups(uint64_t begin, uint64_t end);
+
+  const IntervalTree& tree_;
+  const TreeHeader& header_;
+  BrickAccessor accessor_;
+  double q_;
+  const ActiveCellSink& sink_;
+  std::array<uint8_t, 3> bits_;
+  uint64_t ref_mask_;
+  Dims cells_;
+  uint32_t edge_;
+  const uint8_t* refs_[2];
+  const uint8_t* orders_[2];
+  std::vector<ActiveCell> batch_;
+  QueryStats stats_;
+};
+
+template <typename T>
+void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
+  if (begin >= end) return;
+  const int array = list == 1 ? 1 : 0;
+  tree_.ensure_verified(kSectionLowRefs + array, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
+  stats_.entries += end - begin;
+  const double q = q_;
+  const BrickGrid& grid = accessor_.volume().grid();
+  if (header_.variant == TreeVariant::normal) {
+    for (uint64_t i = begin; i < end; ++i) {
+      uint64_t x, y, z;
+      unpack(ref(array, i), x, y, z);
+      if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
+        fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (cell outside the volume)");
+      if (test) {
+        const BrickView& b = accessor_.brick_of_cell(x, y, z);
+        const CellRange<T> r = BrickCells<T>(b).cell(x - b.origin[0], y - b.origin[1], z - b.origin[2]);
+        ++stats_.cells_tested;
+        if (!(double(r.min) <= q && q <= double(r.max))) continue;
+      }
+      emit(uint32_t(x), uint32_t(y), uint32_t(z));
+    }
+    return;
+  }
+  const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
+  if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
+  for (uint64_t i = begin; i < end; ++i) {
+    uint64_t gx, gy, gz;
+    unpack(ref(array, i), gx, gy, gz);
+    const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
+    if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
+      fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
+    const BrickView& b = accessor_.get(grid.brick_of(0, x), grid.brick_of(1, y), grid.brick_of(2, z));
+    const BrickCells<T> cells(b);
+    const uint64_t lx = x - b.origin[0], ly = y - b.origin[1], lz = z - b.origin[2];
+    const bool has[3] = {x + 1 < cells_[0], y + 1 < cells_[1], z + 1 < cells_[2]};
+    const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
+    if (ordered) {
+      uint32_t packed = order(array, i);
+      for (int k = 0; k < valid; ++k, packed >>= 3) {
+        const uint32_t c = packed & 7;
+        const uint32_t dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
+        const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
+        ++stats_.cells_tested;
+        if (list == 0) {
+          if (double(r.min) > q) break;  // the rest start higher still
+          if (double(r.max) >= q) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+        } else {
+          if (double(r.max) < q) break;  // the rest end lower still
+          if (double(r.min) <= q) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+        }
+      }
+    } else {
+      for (uint32_t c = 0; c < 8; ++c) {
+        const uint32_t dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
+        if ((dx && !has[0]) || (dy && !has[1]) || (dz && !has[2])) continue;
+        const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
+        ++stats_.cells_tested;
+        if (double(r.min) <= q && q <= double(r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+      }
+    }
+  }
+}
+
+template <typename T>
+void TreeQuery::constant_groups(uint64_t begin, uint64_t end) {
+  // Groups whose every cell holds exactly the centre value: all their cells are active, untested.
+  if (begin >= end) return;
+  tree_.ensure_verified(kSectionLowRefs, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
+  stats_.entries += end - begin;
+  for (uint64_t i = begin; i < end; ++i) {
+    uint64_t gx, gy, gz;
+    unpack(ref(0, i), gx, gy, gz);
+    const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
+    if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
+      fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
+    const uint64_t x1 = std::min<uint64_t>(x + 2, cells_[0]), y1 = std::min<uint64_t>(y + 2, cells_[1]),
+                   z1 = std::min<uint64_t>(z + 2, cells_[2]);
+    for (uint64_t cz = z; cz < z1; ++cz)
+      for (uint64_t cy = y; cy < y1; ++cy)
+        for (uint64_t cx = x; cx < x1; ++cx) emit(uint32_t(cx), uint32_t(cy), uint32_t(cz));
+  }
+}
+
+template <typename T>
+QueryStats TreeQuery::run() {
+  const auto start = std::chrono::steady_clock::now();
+  stats_.isovalue = q_;
+  const ValueCodes& codes = tree_.codes_;
+  const double lowest = codes.value(0), highest = codes.value(codes.count() - 1);
+  if (!(q_ >= lowest && q_ <= highest) || header_.record_count == 0 || !std::isfinite(q_)) {
+    stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return stats_;
+  }
+  const bool exact = codes.exact();
+  const uint32_t k_low = codes.lower(q_), k_high = codes.upper(q_);
+  const bool groups = header_.variant != TreeVariant::normal;
+  const TreeShape shape = TreeShape::make(codes.count());
+  uint32_t p = shape.root;
+  while (true) {
+    const uint32_t level = TreeShape::level(p);
+    if (p <= codes.count()) {
+      ++stats_.nodes_visited;
+      const NodeRecord n = tree_.node(p);
+      const uint32_t c = p - 1;
+      if (n.count > 0) {
+        if (k_low < c) {
+          // Low list prefix: entries whose lower code <= k_low.
+          uint64_t prefix = 0, test_from = 0;
+          for (uint64_t b = n.low_bucket_begin; b < n.low_bucket_begin + n.low_bucket_count; ++b) {
+            const BucketRecord r = tree_.bucket(b);
+            if (r.first_code > k_low) break;
+            test_from = prefix;
+            prefix = r.end;
+            if (r.last_code < k_low || (exact && r.last_code == k_low)) test_from = prefix;
+          }
+          if (!exact && c == k_high) test_from = 0;  // upper codes equal to k_high cannot decide
+          if (groups) {
+            entries<T>(0, n.start, n.start + prefix, true);
+          } else {
+            entries<T>(0, n.start, n.start + test_from, false);
+            entries<T>(0, n.start + test_from, n.start + prefix, true);
+          }
+        } else if (k_high > c) {
+          uint64_t prefix = 0, test_from = 0;
+          for (uint64_t b = n.high_bucket_begin; b < n.high_bucket_begin + n.high_bucket_count; ++b) {
+            const BucketRecord r = tree_.bucket(b);
+            if (r.first_code < k_high) break;
+            test_from = prefix;
+            prefix = r.end;
+            if (r.last_code > k_high || (exact && r.last_code == k_high)) test_from = prefix;
+          }
+          if (!exact && c == k_low) test_from = 0;
+          if (groups) {
+            entries<T>(1, n.start, n.start + prefix, true);
+          } else {
+            entries<T>(1, n.start, n.start + test_from, false);
+            entries<T>(1, n.start + test_from, n.start + prefix, true);
+          }
+        } else {
+          // q is on this node's centre: every entry spans it.
+          if (groups) {
+            const uint64_t cb = n.start + n.constant_begin, ce = cb + n.constant_count;
+            if (exact) {
+              entries<T>(2, n.start, cb, true);
+              constant_groups<T>(cb, ce);
+            } else {
+              entries<T>(2, n.start, ce, true);
+            }
+            entries<T>(2, ce, n.start + n.count, true);
+          } else {
+            entries<T>(0, n.start, n.start + n.count, !exact);
+          }
+        }
+      }
+      if (k_low >= c && k_high <= c) break;  // case C: neither subtree can hold an active cell
+      if (level == 0) break;
+      p = k_low < c ? p - (1u << (level - 1)) : p + (1u << (level - 1));
+    } else {
+      if (level == 0) break;
+      p -= 1u << (level - 1);
+    }
+  }
+  flush();
+  stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return stats_;
+}
+
+QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink) const {
+  check_volume(volume);
+  TreeQuery query(*this, volume, isovalue, sink);
+  return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
+}
+
+}  // namespace matryoshka

@@ -1,0 +1,65 @@
+// A mapped interval tree file and its query. Opening costs O(1) in the tree's size: the header and
+// the small sections (nodes, buckets, code boundaries, chunk checksums) are checked, the reference
+// arrays are checksummed a chunk at a time the first time a query touches them.
+#pragma once
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "core/mapped_file.h"
+#include "tree/active_cell.h"
+#include "tree/tree_format.h"
+#include "tree/value_codes.h"
+#include "volume/volume.h"
+
+namespace matryoshka {
+
+struct QueryStats {
+  double isovalue = 0;
+  uint64_t active_cells = 0;   // delivered to the sink
+  uint64_t cells_tested = 0;   // cells whose corners were read to decide
+  uint64_t entries = 0;        // list entries visited (cells or groups)
+  uint64_t nodes_visited = 0;
+  double seconds = 0;
+  nlohmann::json to_json() const;
+};
+
+class IntervalTree {
+ public:
+  explicit IntervalTree(const std::string& path);
+  ~IntervalTree();
+
+  const TreeHeader& header() const { return header_; }
+  const std::string& path() const { return file_.path(); }
+  uint64_t file_size() const { return file_.size(); }
+  TreeVariant variant() const { return header_.variant; }
+  const ValueCodes& codes() const { return codes_; }
+  uint64_t cell_count() const;
+
+  // Throws an Error unless `volume` is the volume this tree was built from.
+  void check_volume(const Volume& volume) const;
+  // Streams every active cell for `isovalue` (closed convention: min <= q <= max) to `sink`, each once.
+  QueryStats query(const Volume& volume, double isovalue, const ActiveCellSink& sink) const;
+  // Verifies every chunk checksum now (reads the whole file).
+  void verify_all() const;
+
+ private:
+  friend class TreeQuery;
+  void ensure_verified(int section, uint64_t byte_begin, uint64_t byte_end) const;
+  NodeRecord node(uint32_t position) const;
+  BucketRecord bucket(uint64_t index) const;
+
+  MappedFile file_;
+  TreeHeader header_;
+  ValueCodes codes_;
+  uint64_t chunk_index_base_[kSectionCount] = {};
+  mutable std::unique_ptr<std::atomic<uint8_t>[]> chunk_verified_;
+  uint64_t chunk_total_ = 0;
+};
+
+bool is_tree_file(const std::string& path);
+
+}  // namespace matryoshka

@@ -1,0 +1,491 @@
+// Tree construction.
+//
+// Pass 0 (float volumes only) samples values for the code boundaries. Pass 1 counts, for every
+// node, how many entries fall on each code of its low list and its high list ("cursors"); prefix
+// sums give each cursor its first output position, so every entry's final place is known before
+// anything is written. Scatter passes then regenerate the records in the same deterministic
+// order (bricks in file order, cells in z, y, x order) and keep those landing in the current
+// window of positions; a window is as large as the memory budget allows, so an in-memory build
+// is the one-window case of the same code.
+#include "tree/tree_build.h"
+
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_pipeline.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <vector>
+
+#include "core/byte_order.h"
+#include "core/checksum.h"
+#include "core/error.h"
+#include "core/output_file.h"
+#include "core/parallel.h"
+#include "core/progress.h"
+#include "core/resource_usage.h"
+#include "tree/cell_range.h"
+#include "tree/tree_shape.h"
+#include "tree/value_codes.h"
+
+namespace matryoshka {
+
+uint64_t default_memory_budget() {
+  const long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGESIZE);
+  if (pages <= 0 || page <= 0) return 1ull << 30;
+  return uint64_t(pages) * uint64_t(page) / 4;
+}
+
+nlohmann::json TreeBuildReport::to_json() const {
+  return {{"output", output}, {"tree", tree_variant_name(variant)}, {"cells", cells}, {"records", records},
+          {"nodes", nodes}, {"buckets", buckets}, {"bytes", tree_bytes},
+          {"bytes_per_cell", cells ? double(tree_bytes) / double(cells) : 0.0},
+          {"scatter_passes", scatter_passes}, {"memory_budget", memory_budget}, {"seconds", seconds},
+          {"cells_per_second", seconds > 0 ? double(cells) / seconds : 0.0},
+          {"peak_resident_bytes", peak_resident_bytes}, {"bytes_read", bytes_read}, {"bytes_written", bytes_written},
+          {"storage_bytes_read", storage_bytes_read}};
+}
+
+namespace {
+
+constexpr uint64_t kBucketMinimum = 32;  // entries a mixed bucket gathers before it closes
+
+struct Record {
+  uint32_t low, high;  // codes
+  uint64_t ref;
+  uint32_t order_low, order_high;  // ordered trees: 3-bit cell indices by min asc / by max desc
+};
+
+// Everything that maps a record to its two cursors.
+struct CursorMap {
+  TreeShape shape;
+  std::vector<uint64_t> low_base, high_base;  // per position p (index p)
+  uint64_t low_cursors = 0, high_cursors = 0;
+
+  explicit CursorMap(uint32_t codes) : shape(TreeShape::make(codes)) {
+    low_base.resize(codes + 1);
+    high_base.resize(codes + 1);
+    for (uint32_t p = 1; p <= codes; ++p) {
+      low_base[p] = low_cursors;
+      low_cursors += (p - 1) - shape.lowest_code(p) + 2;  // codes lowest..c-1, constant, c
+      high_base[p] = high_cursors;
+      high_cursors += shape.highest_code(p) - (p - 1) + 1;  // codes highest..c (descending)
+    }
+  }
+  void cursors(const Record& r, uint32_t& node, uint64_t& low_cursor, uint64_t& high_cursor) const {
+    node = TreeShape::node_of(r.low, r.high);
+    const uint32_t c = node - 1;
+    const uint64_t base = low_base[node] + (r.low - shape.lowest_code(node));
+    low_cursor = base + (r.low == c && r.high != c ? 1 : 0);
+    high_cursor = high_base[node] + (shape.highest_code(node) - r.high);
+  }
+};
+
+// Packs the eight 3-bit indices of `order` into 24 bits, first cell in the lowest bits.
+uint32_t pack_order(const uint8_t order[8]) {
+  uint32_t v = 0;
+  for (int i = 0; i < 8; ++i) v |= uint32_t(order[i]) << (3 * i);
+  return v;
+}
+
+template <typename T>
+uint32_t low_code(const ValueCodes& codes, T v) {
+  if constexpr (std::is_integral_v<T>) return uint32_t(int64_t(v) - codes.offset());
+  else return codes.lower(double(v));
+}
+template <typename T>
+uint32_t high_code(const ValueCodes& codes, T v) {
+  if constexpr (std::is_integral_v<T>) return uint32_t(int64_t(v) - codes.offset());
+  else return codes.upper(double(v));
+}
+
+struct RecordContext {
+  const Volume* volume;
+  TreeVariant variant;
+  const ValueCodes* codes;
+  TreeGeometry geometry;
+  Dims cells;
+  bool range_limited = false;
+  double range_low = 0, range_high = 0;
+};
+
+// All records whose cells (or groups) the brick owns, in z, y, x order.
+template <typename T>
+void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<Record>& out) {
+  out.clear();
+  const Volume& volume = *ctx.volume;
+  const BrickGrid& grid = volume.grid();
+  const auto b = grid.coords(brick_index);
+  const BrickView view = volume.brick(brick_index);
+  const BrickCells<T> cells(view);
+  uint64_t begin[3], end[3];
+  for (int a = 0; a < 3; ++a) {
+    begin[a] = b[a] * grid.edge;
+    end[a] = std::min<uint64_t>(begin[a] + grid.edge, ctx.cells[a]);
+  }
+  if (begin[0] >= end[0] || begin[1] >= end[1] || begin[2] >= end[2]) return;
+  auto keep = [&](T mn, T mx) {
+    return !ctx.range_limited || (double(mx) >= ctx.range_low && double(mn) <= ctx.range_high);
+  };
+  if (ctx.variant == TreeVariant::normal) {
+    out.reserve((end[0] - begin[0]) * (end[1] - begin[1]) * (end[2] - begin[2]));
+    for (uint64_t z = begin[2]; z < end[2]; ++z)
+      for (uint64_t y = begin[1]; y < end[1]; ++y)
+        for (uint64_t x = begin[0]; x < end[0]; ++x) {
+          const CellRange<T> r = cells.cell(x - begin[0], y - begin[1], z - begin[2]);
+          if (!keep(r.min, r.max)) continue;
+          out.push_back({low_code(*ctx.codes, r.min), high_code(*ctx.codes, r.max), ctx.geometry.pack(x, y, z), 0, 0});
+        }
+    return;
+  }
+  const bool ordered = ctx.variant == TreeVariant::ordered;
+  for (uint64_t z = begin[2]; z < end[2]; z += 2)
+    for (uint64_t y = begin[1]; y < end[1]; y += 2)
+      for (uint64_t x = begin[0]; x < end[0]; x += 2) {
+        GroupCells<T> g;
+        read_group<T>(view, x - begin[0], y - begin[1], z - begin[2], x + 1 < ctx.cells[0], y + 1 < ctx.cells[1],
+                      z + 1 < ctx.cells[2], g);
+        T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+        uint8_t index[8];
+        int n = 0;
+        for (int k = 0; k < 8; ++k)
+          if (g.valid & (1u << k)) {
+            mn = std::min(mn, g.cells[k].min);
+            mx = std::max(mx, g.cells[k].max);
+            index[n++] = uint8_t(k);
+          }
+        if (!keep(mn, mx)) continue;
+        Record r{low_code(*ctx.codes, mn), high_code(*ctx.codes, mx), ctx.geometry.pack(x / 2, y / 2, z / 2), 0, 0};
+        if (ordered) {
+          // Valid cells first, sorted; absent cells fill the tail (the query stops before them).
+          uint8_t by_min[8], by_max[8];
+          std::copy(index, index + n, by_min);
+          std::copy(index, index + n, by_max);
+          std::stable_sort(by_min, by_min + n, [&](uint8_t p, uint8_t q) { return g.cells[p].min < g.cells[q].min; });
+          std::stable_sort(by_max, by_max + n, [&](uint8_t p, uint8_t q) { return g.cells[p].max > g.cells[q].max; });
+          for (int k = 0, fill = n; k < 8; ++k)
+            if (!(g.valid & (1u << k))) by_min[fill] = by_max[fill] = uint8_t(k), ++fill;
+          r.order_low = pack_order(by_min);
+          r.order_high = pack_order(by_max);
+        }
+        out.push_back(r);
+      }
+}
+
+void records_for_brick(const RecordContext& ctx, uint64_t brick, std::vector<Record>& out) {
+  dispatch_voxel_type(ctx.volume->type(), [&](auto tag) { brick_records<decltype(tag)>(ctx, brick, out); });
+}
+
+// Groups a list's per-code counts into buckets (see formats/tree.md, "Buckets").
+void make_buckets(const std::vector<std::pair<uint32_t, uint64_t>>& code_counts, std::vector<BucketRecord>& out) {
+  uint64_t position = 0;
+  bool open = false;
+  BucketRecord current;
+  uint64_t in_current = 0;
+  for (const auto& [code, count] : code_counts) {
+    if (count == 0) continue;
+    if (count >= kBucketMinimum && open) {
+      out.push_back(current);
+      open = false;
+    }
+    if (!open) {
+      current = BucketRecord{code, code, 0};
+      in_current = 0;
+      open = true;
+    }
+    current.last_code = code;
+    position += count;
+    in_current += count;
+    current.end = position;
+    if (in_current >= kBucketMinimum) {
+      out.push_back(current);
+      open = false;
+    }
+  }
+  if (open) out.push_back(current);
+}
+
+}  // namespace
+
+TreeBuildReport build_tree(const Volume& volume, const std::string& output, const TreeBuildOptions& options) {
+  const double start_time = now_seconds();
+  const ResourceUsage usage_before = current_resource_usage();
+  ThreadLimit thread_limit(options.threads);
+  TreeBuildReport report;
+  report.output = output;
+  report.variant = options.variant;
+  report.cells = volume.cell_count();
+  report.memory_budget = options.memory_budget ? options.memory_budget : default_memory_budget();
+
+  const ValueCodes codes = ValueCodes::for_volume(volume);
+  RecordContext ctx;
+  ctx.volume = &volume;
+  ctx.variant = options.variant;
+  ctx.codes = &codes;
+  ctx.geometry = TreeGeometry::make(volume.dims(), options.variant);
+  ctx.cells = volume.cell_dims();
+  if (options.range_low || options.range_high) {
+    ctx.range_limited = true;
+    ctx.range_low = options.range_low.value_or(volume.header().value_min);
+    ctx.range_high = options.range_high.value_or(volume.header().value_max);
+    if (!(ctx.range_low <= ctx.range_high)) fail(output, "--range needs LO <= HI");
+  }
+  const CursorMap map(codes.count());
+  const uint64_t bricks = volume.grid().brick_count();
+  volume.advise_sequential();
+
+  // Pass 1: counts per cursor.
+  std::vector<uint64_t> low_counts(map.low_cursors, 0), high_counts(map.high_cursors, 0);
+  {
+    Progress progress("preprocess: counting", bricks);
+    struct Local {
+      std::vector<uint64_t> low, high;
+      std::vector<Record> records;
+    };
+    tbb::enumerable_thread_specific<Local> locals([&] {
+      return Local{std::vector<uint64_t>(map.low_cursors, 0), std::vector<uint64_t>(map.high_cursors, 0), {}};
+    });
+    tbb::parallel_for(tbb::blocked_range<uint64_t>(0, bricks, 1), [&](const tbb::blocked_range<uint64_t>& range) {
+      Local& local = locals.local();
+      for (uint64_t brick = range.begin(); brick < range.end(); ++brick) {
+        records_for_brick(ctx, brick, local.records);
+        for (const Record& r : local.records) {
+          uint32_t node;
+          uint64_t lc, hc;
+          map.cursors(r, node, lc, hc);
+          ++local.low[lc];
+          ++local.high[hc];
+        }
+        progress.advance();
+      }
+    });
+    for (const Local& local : locals) {
+      for (uint64_t i = 0; i < map.low_cursors; ++i) low_counts[i] += local.low[i];
+      for (uint64_t i = 0; i < map.high_cursors; ++i) high_counts[i] += local.high[i];
+    }
+  }
+
+  // Layout: node ranges, cursor start positions, buckets.
+  const uint32_t m = codes.count();
+  std::vector<NodeRecord> nodes(m);
+  std::vector<BucketRecord> buckets;
+  std::vector<uint64_t> low_position(map.low_cursors), high_position(map.high_cursors);
+  uint64_t total = 0;
+  for (uint32_t p = 1; p <= m; ++p) {
+    NodeRecord& node = nodes[p - 1];
+    const uint32_t c = p - 1, lowest = map.shape.lowest_code(p), highest = map.shape.highest_code(p);
+    node.start = total;
+    uint64_t offset = 0;
+    std::vector<std::pair<uint32_t, uint64_t>> code_counts;
+    for (uint32_t code = lowest; code <= c; ++code) {
+      const uint64_t base = map.low_base[p] + (code - lowest);
+      if (code == c) {
+        node.constant_begin = offset;
+        node.constant_count = low_counts[base];
+        low_position[base] = total + offset;
+        offset += low_counts[base];
+        low_position[base + 1] = total + offset;
+        offset += low_counts[base + 1];
+        code_counts.push_back({code, low_counts[base] + low_counts[base + 1]});
+      } else {
+        low_position[base] = total + offset;
+        offset += low_counts[base];
+        code_counts.push_back({code, low_counts[base]});
+      }
+    }
+    node.count = offset;
+    node.low_bucket_begin = buckets.size();
+    make_buckets(code_counts, buckets);
+    node.low_bucket_count = uint32_t(buckets.size() - node.low_bucket_begin);
+    code_counts.clear();
+    uint64_t high_offset = 0;
+    for (uint32_t code = highest + 1; code-- > c;) {
+      const uint64_t cursor = map.high_base[p] + (highest - code);
+      high_position[cursor] = total + high_offset;
+      high_offset += high_counts[cursor];
+      code_counts.push_back({code, high_counts[cursor]});
+    }
+    if (high_offset != offset) fail(output, "internal: low and high lists of a node differ in length");
+    node.high_bucket_begin = buckets.size();
+    make_buckets(code_counts, buckets);
+    node.high_bucket_count = uint32_t(buckets.size() - node.high_bucket_begin);
+    total += offset;
+  }
+  const uint64_t records = total;
+  report.records = records;
+  report.nodes = m;
+  report.buckets = buckets.size();
+
+  // Header and section layout.
+  TreeHeader h;
+  h.variant = options.variant;
+  h.ref_bytes = ctx.geometry.ref_bytes;
+  h.voxel_type = volume.type();
+  h.code_mode = codes.exact() ? 0 : 1;
+  h.code_offset = codes.exact() ? codes.offset() : 0;
+  h.code_count = m;
+  h.dims = volume.dims();
+  h.volume_fingerprint = volume.fingerprint();
+  h.volume_file_size = volume.file_size();
+  h.record_count = records;
+  h.node_count = m;
+  h.range_low = ctx.range_limited ? ctx.range_low : volume.header().value_min;
+  h.range_high = ctx.range_limited ? ctx.range_high : volume.header().value_max;
+  h.coordinate_bits = ctx.geometry.bits;
+  h.flags = ctx.range_limited ? kTreeFlagRangeLimited : 0;
+  const bool ordered = options.variant == TreeVariant::ordered;
+  const uint64_t ref_bytes = h.ref_bytes;
+  const uint64_t refs_size = records * ref_bytes + kSectionPadding;
+  const uint64_t orders_size = ordered ? records * kOrderBytes + kSectionPadding : 0;
+  const uint64_t chunk = h.chunk_bytes;
+  const uint64_t chunk_count = 2 * ((refs_size + chunk - 1) / chunk) + 2 * ((orders_size + chunk - 1) / chunk);
+  const uint64_t sizes[kSectionCount] = {uint64_t(m) * kNodeRecordSize, buckets.size() * kBucketRecordSize,
+                                         codes.exact() ? 0 : uint64_t(m) * 8, chunk_count * 4,
+                                         refs_size, refs_size, orders_size, orders_size};
+  uint64_t cursor = kTreeHeaderSize;
+  for (int s = 0; s < kSectionCount; ++s) {
+    cursor = (cursor + 63) / 64 * 64;
+    h.sections[s].offset = cursor;
+    h.sections[s].bytes = sizes[s];
+    cursor += sizes[s];
+  }
+  h.file_size = (cursor + 63) / 64 * 64;
+
+  OutputFile out(output);
+  out.resize(h.file_size);
+  {
+    std::vector<uint8_t> bytes(sizes[kSectionNodes]);
+    for (uint32_t i = 0; i < m; ++i) encode_node(nodes[i], bytes.data() + uint64_t(i) * kNodeRecordSize);
+    h.sections[kSectionNodes].crc = crc32(bytes.data(), bytes.size());
+    out.write_at(h.sections[kSectionNodes].offset, bytes.data(), bytes.size());
+    bytes.assign(sizes[kSectionBuckets], 0);
+    for (uint64_t i = 0; i < buckets.size(); ++i) encode_bucket(buckets[i], bytes.data() + i * kBucketRecordSize);
+    h.sections[kSectionBuckets].crc = crc32(bytes.data(), bytes.size());
+    out.write_at(h.sections[kSectionBuckets].offset, bytes.data(), bytes.size());
+    if (!codes.exact()) {
+      bytes.assign(sizes[kSectionBoundaries], 0);
+      for (uint32_t i = 0; i < m; ++i) store_le<double>(bytes.data() + 8 * uint64_t(i), codes.boundaries()[i]);
+      h.sections[kSectionBoundaries].crc = crc32(bytes.data(), bytes.size());
+      out.write_at(h.sections[kSectionBoundaries].offset, bytes.data(), bytes.size());
+    } else {
+      h.sections[kSectionBoundaries].crc = crc32(nullptr, 0);
+    }
+  }
+
+  // Scatter passes: a window of entry positions per pass, sized to the memory budget.
+  const uint64_t per_entry = 2 * ref_bytes + (ordered ? 2 * kOrderBytes : 0);
+  const uint64_t fixed = (map.low_cursors + map.high_cursors) * 16 + (64ull << 20);
+  const uint64_t window_budget = report.memory_budget > fixed + (64 << 10) ? report.memory_budget - fixed : (64 << 10);
+  const uint64_t window = std::max<uint64_t>(1024, window_budget / per_entry);
+  const uint64_t passes = std::max<uint64_t>(1, (records + window - 1) / window);
+  report.scatter_passes = uint32_t(passes);
+  std::vector<uint8_t> low_refs, high_refs, low_orders, high_orders;
+  {
+    Progress progress("preprocess: writing", bricks * passes);
+    for (uint64_t pass = 0; pass < passes; ++pass) {
+      const uint64_t w0 = pass * window, w1 = std::min(records, w0 + window);
+      const uint64_t n = w1 - w0;
+      low_refs.assign(n * ref_bytes + 8, 0);
+      high_refs.assign(n * ref_bytes + 8, 0);
+      if (ordered) {
+        low_orders.assign(n * kOrderBytes + 8, 0);
+        high_orders.assign(n * kOrderBytes + 8, 0);
+      }
+      std::vector<uint64_t> low_next = low_position, high_next = high_position;
+      uint64_t next_brick = 0;
+      struct Batch {
+        uint64_t first = 0, count = 0;
+        std::vector<std::vector<Record>> records;
+      };
+      const uint64_t per_batch = 8;
+      tbb::parallel_pipeline(
+          4,
+          tbb::make_filter<void, Batch*>(tbb::filter_mode::serial_in_order,
+                                         [&](tbb::flow_control& fc) -> Batch* {
+                                           if (next_brick >= bricks) {
+                                             fc.stop();
+                                             return nullptr;
+                                           }
+                                           auto* batch = new Batch;
+                                           batch->first = next_brick;
+                                           batch->count = std::min(per_batch, bricks - next_brick);
+                                           next_brick += batch->count;
+                                           return batch;
+                                         }) &
+              tbb::make_filter<Batch*, Batch*>(tbb::filter_mode::parallel,
+                                               [&](Batch* batch) {
+                                                 batch->records.resize(batch->count);
+                                                 for (uint64_t i = 0; i < batch->count; ++i)
+                                                   records_for_brick(ctx, batch->first + i, batch->records[i]);
+                                                 return batch;
+                                               }) &
+              tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* batch) {
+                for (const auto& list : batch->records)
+                  for (const Record& r : list) {
+                    uint32_t node;
+                    uint64_t lc, hc;
+                    map.cursors(r, node, lc, hc);
+                    const uint64_t lp = low_next[lc]++, hp = high_next[hc]++;
+                    if (lp >= w0 && lp < w1) {
+                      store_uint(low_refs.data() + (lp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
+                      if (ordered) store_uint(low_orders.data() + (lp - w0) * kOrderBytes, r.order_low, kOrderBytes);
+                    }
+                    if (hp >= w0 && hp < w1) {
+                      store_uint(high_refs.data() + (hp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
+                      if (ordered) store_uint(high_orders.data() + (hp - w0) * kOrderBytes, r.order_high, kOrderBytes);
+                    }
+                  }
+                progress.advance(batch->count);
+                delete batch;
+              }));
+      out.write_at(h.sections[kSectionLowRefs].offset + w0 * ref_bytes, low_refs.data(), n * ref_bytes);
+      out.write_at(h.sections[kSectionHighRefs].offset + w0 * ref_bytes, high_refs.data(), n * ref_bytes);
+      if (ordered) {
+        out.write_at(h.sections[kSectionLowOrders].offset + w0 * kOrderBytes, low_orders.data(), n * kOrderBytes);
+        out.write_at(h.sections[kSectionHighOrders].offset + w0 * kOrderBytes, high_orders.data(), n * kOrderBytes);
+      }
+    }
+  }
+  low_refs = {};
+  high_refs = {};
+  low_orders = {};
+  high_orders = {};
+
+  // Chunk checksums of the big sections, read back from the temporary file.
+  {
+    std::vector<uint8_t> crcs(chunk_count * 4);
+    std::vector<uint8_t> buffer(chunk);
+    uint64_t k = 0;
+    for (int s = kFirstChunkedSection; s < kSectionCount; ++s) {
+      for (uint64_t at = 0; at < h.sections[s].bytes; at += chunk) {
+        const uint64_t n = std::min<uint64_t>(chunk, h.sections[s].bytes - at);
+        out.read_at(h.sections[s].offset + at, buffer.data(), n);
+        store_le<uint32_t>(crcs.data() + 4 * k++, crc32(buffer.data(), n));
+      }
+    }
+    h.sections[kSectionChunkCrcs].crc = crc32(crcs.data(), crcs.size());
+    out.write_at(h.sections[kSectionChunkCrcs].offset, crcs.data(), crcs.size());
+  }
+  uint8_t header[kTreeHeaderSize];
+  encode_tree_header(h, header);
+  out.write_at(0, header, sizeof header);
+  out.commit();
+
+  const ResourceUsage usage_after = current_resource_usage();
+  report.tree_bytes = h.file_size;
+  report.seconds = now_seconds() - start_time;
+  report.peak_resident_bytes = usage_after.peak_resident_bytes;
+  // The volume is read through the map, which /proc/self/io does not count: report what the
+  // passes read (every brick once per pass) and what reached the disk.
+  uint64_t brick_bytes = 0;
+  for (uint64_t b = 0; b < bricks; ++b) brick_bytes += volume.brick_entry(b).stored_bytes;
+  const uint64_t volume_passes = 1 + passes + (codes.exact() ? 0 : 1);
+  report.bytes_read = brick_bytes * volume_passes + (usage_after.bytes_read - usage_before.bytes_read);
+  report.storage_bytes_read = usage_after.storage_bytes_read - usage_before.storage_bytes_read;
+  report.bytes_written = out.bytes_written();
+  return report;
+}
+
+}  // namespace matryoshka
