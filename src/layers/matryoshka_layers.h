@@ -1,0 +1,63 @@
+// The Matryoshka structure (paper, section 5.1): active cells of one or more isosurfaces in nested
+// layers of six planes. Layer index = min over the cell's distances to the six faces of the cell
+// grid; within a layer the X planes take a cell first, then Y, then Z. Each cell is stored once
+// per surface as one 64-bit key, so the structure costs 8 bytes per active cell.
+#pragma once
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <span>
+#include <vector>
+
+#include "render/vec3.h"
+#include "tree/active_cell.h"
+#include "volume/volume_format.h"
+
+namespace matryoshka {
+
+enum PlaneId : int { kPlaneXLow = 0, kPlaneXHigh, kPlaneYLow, kPlaneYHigh, kPlaneZLow, kPlaneZHigh };
+
+// One visit of the traversal: a cell and the set of surfaces active in it (bit s = surface s).
+struct CellVisit {
+  uint32_t x, y, z;
+  uint32_t surfaces;
+};
+
+class MatryoshkaLayers {
+ public:
+  static constexpr uint32_t kMaxSurfaces = 32;
+  static constexpr uint32_t kMaxCellsPerAxis = 1u << 27;
+
+  explicit MatryoshkaLayers(const Dims& cell_dims);
+
+  uint64_t layer_count() const { return layers_; }
+  // O(1): appends the cell to its plane's list.
+  void insert(const ActiveCell& cell, uint32_t surface);
+  void insert(std::span<const ActiveCell> cells, uint32_t surface);
+  // Sorts every plane for in-plane front-to-back order (done once per isovalue change, in parallel).
+  void finish();
+
+  uint64_t entries() const;       // (cell, surface) pairs stored
+  uint64_t bytes() const;         // memory held by the lists
+  uint64_t plane_size(uint64_t layer, int plane) const { return planes_[layer * 6 + plane].size(); }
+
+  // Calls visit(batch) with cells in front-to-back order for parallel rays along `direction`
+  // (index space): near planes of each layer from the outside in, then far planes from the inside
+  // out; in each plane cells are ordered along the direction on both in-plane axes. Cells active
+  // for several surfaces come as one visit.
+  void traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit) const;
+  // The same, restricted to layers [first, last) for the near and far passes (for layer culling).
+  static uint64_t layer_of(const ActiveCell& c, const Dims& cells);
+  static int plane_of(const ActiveCell& c, const Dims& cells, uint64_t layer);
+
+ private:
+  uint64_t key(const ActiveCell& c, int plane, uint32_t surface) const;
+  void visit_plane(uint64_t layer, int plane, Vec3 direction, std::vector<CellVisit>& out) const;
+
+  Dims cells_;
+  uint64_t layers_ = 0;
+  std::vector<std::vector<uint64_t>> planes_;  // layer * 6 + plane
+  bool finished_ = false;
+};
+
+}  // namespace matryoshka

@@ -1,0 +1,202 @@
+// The per-cell work every renderer shares (paper, section 3): clip a pixel's ray to the cell,
+// intersect it with each active isosurface (the cubic along the ray), shade the hits with
+// interpolated central-difference gradients, and composite them front to back into the pixel.
+// Matryoshka, reference and ray-casting renderers differ only in which cells they hand to it.
+#pragma once
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <vector>
+
+#include "render/camera.h"
+#include "render/cubic.h"
+#include "render/scene.h"
+#include "volume/brick_accessor.h"
+
+namespace matryoshka {
+
+struct FrameStats {
+  uint64_t cells_visited = 0;        // handed to the per-cell pipeline
+  uint64_t cells_culled = 0;         // rejected: bounding box already opaque
+  uint64_t cells_no_pixel = 0;       // rejected: covers no pixel centre
+  uint64_t pixels_intersected = 0;   // ray-cell intersections solved
+  uint64_t hits = 0;                 // isosurface crossings composited
+  void add(const FrameStats& o) {
+    cells_visited += o.cells_visited;
+    cells_culled += o.cells_culled;
+    cells_no_pixel += o.cells_no_pixel;
+    pixels_intersected += o.pixels_intersected;
+    hits += o.hits;
+  }
+};
+
+// Parameter interval of ray o + t d inside cell (x, y, z), treating cells as half-open boxes
+// [x, x+1) (closed at the grid's far faces) so every ray point belongs to exactly one cell.
+inline bool clip_to_cell(Vec3 o, Vec3 d, Vec3 inverse_d, const uint32_t cell[3], const Dims& cells, double& t0, double& t1) {
+  t0 = -std::numeric_limits<double>::infinity();
+  t1 = std::numeric_limits<double>::infinity();
+  for (int a = 0; a < 3; ++a) {
+    const double lo = cell[a], hi = double(cell[a]) + 1;
+    if (d[a] == 0) {
+      const bool last = uint64_t(cell[a]) + 1 == cells[a];
+      if (!(o[a] >= lo && (o[a] < hi || (last && o[a] == hi)))) return false;
+      continue;
+    }
+    double ta = (lo - o[a]) * inverse_d[a], tb = (hi - o[a]) * inverse_d[a];
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta);
+    t1 = std::min(t1, tb);
+  }
+  return t0 < t1;
+}
+
+template <typename T>
+class CellShader {
+ public:
+  CellShader(const Volume& volume, const Camera& camera, const Scene& scene)
+      : accessor_(volume), camera_(camera), scene_(scene), dims_(volume.dims()), cells_(volume.cell_dims()) {
+    inverse_dir_ = {camera.dir.x != 0 ? 1 / camera.dir.x : 0, camera.dir.y != 0 ? 1 / camera.dir.y : 0,
+                    camera.dir.z != 0 ? 1 / camera.dir.z : 0};
+    const auto& s = volume.header().spacing;
+    inverse_spacing_ = {1 / s[0], 1 / s[1], 1 / s[2]};
+    light_ = -camera.world_dir;
+  }
+
+  // Reads the cell's corners; returns the surfaces of `candidates` whose isovalue the cell spans.
+  uint32_t load(uint32_t x, uint32_t y, uint32_t z, uint32_t candidates) {
+    cell_[0] = x;
+    cell_[1] = y;
+    cell_[2] = z;
+    const BrickView& b = accessor_.brick_of_cell(x, y, z);
+    const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
+    const T* p = reinterpret_cast<const T*>(b.data) + (z - b.origin[2]) * slice + (y - b.origin[1]) * row + (x - b.origin[0]);
+    double mn = std::numeric_limits<double>::infinity(), mx = -mn;
+    for (int k = 0; k < 8; ++k) {
+      corner_[k] = double(p[(k & 1) + ((k >> 1) & 1) * row + (k >> 2) * slice]);
+      mn = std::min(mn, corner_[k]);
+      mx = std::max(mx, corner_[k]);
+    }
+    gradients_ready_ = false;
+    uint32_t active = 0;
+    for (uint32_t m = candidates; m; m &= m - 1) {
+      const int s = __builtin_ctz(m);
+      const double q = scene_.surfaces[s].isovalue;
+      if (mn <= q && q <= mx) active |= 1u << s;
+    }
+    return active;
+  }
+
+  // Intersects the current cell with the ray of pixel (i, j) for `surfaces`, compositing into
+  // `rgba` (premultiplied) and recording the first hit's t in `depth`.
+  void shade_pixel(uint32_t surfaces, uint32_t i, uint32_t j, float* rgba, float* depth, FrameStats& stats) {
+    const Vec3 o = camera_.ray_origin(i, j);
+    double t0, t1;
+    if (!clip_to_cell(o, camera_.dir, inverse_dir_, cell_, cells_, t0, t1)) return;
+    ++stats.pixels_intersected;
+    const Vec3 entry{o.x + t0 * camera_.dir.x - cell_[0], o.y + t0 * camera_.dir.y - cell_[1],
+                     o.z + t0 * camera_.dir.z - cell_[2]};
+    const double length = t1 - t0;
+    struct Hit {
+      double s;
+      int surface;
+    };
+    Hit hits[3 * 32];
+    int n = 0;
+    for (uint32_t m = surfaces; m; m &= m - 1) {
+      const int s = __builtin_ctz(m);
+      double rho[8];
+      const double q = scene_.surfaces[s].isovalue;
+      for (int k = 0; k < 8; ++k) rho[k] = corner_[k] - q;
+      const Cubic f = ray_cubic(rho, entry, camera_.dir);
+      double roots[3];
+      const int r = cubic_roots_on_segment(f, length, roots);
+      for (int k = 0; k < r; ++k) hits[n++] = {roots[k], s};
+    }
+    if (n == 0) return;
+    if (n > 1) std::sort(hits, hits + n, [](const Hit& a, const Hit& b) { return a.s < b.s; });
+    for (int h = 0; h < n; ++h) {
+      if (rgba[3] >= scene_.opaque_threshold) break;
+      const Surface& surface = scene_.surfaces[hits[h].surface];
+      const Vec3 local = entry + camera_.dir * hits[h].s;
+      float shade = 1.0f, specular = 0.0f;
+      if (scene_.shading.enabled) {
+        const Vec3 g = gradient(local);
+        const Vec3 world = normalize(multiply(g, inverse_spacing_));
+        const double ndotl = std::fabs(dot(world, light_));
+        shade = float(scene_.shading.ambient + scene_.shading.diffuse * ndotl);
+        specular = float(scene_.shading.specular * std::pow(ndotl, scene_.shading.shininess));
+      }
+      const float alpha = surface.opacity * (1 - rgba[3]);
+      for (int c = 0; c < 3; ++c) rgba[c] += alpha * std::min(1.0f, surface.color[c] * shade + specular);
+      rgba[3] += alpha;
+      if (*depth == std::numeric_limits<float>::infinity()) *depth = float(t0 + hits[h].s);
+      ++stats.hits;
+    }
+  }
+
+  const Dims& cells() const { return cells_; }
+
+ private:
+  double voxel(int64_t x, int64_t y, int64_t z) {
+    x = std::clamp<int64_t>(x, 0, int64_t(dims_[0]) - 1);
+    y = std::clamp<int64_t>(y, 0, int64_t(dims_[1]) - 1);
+    z = std::clamp<int64_t>(z, 0, int64_t(dims_[2]) - 1);
+    const BrickGrid& g = accessor_.volume().grid();
+    const BrickView& b = accessor_.get(g.brick_of(0, x), g.brick_of(1, y), g.brick_of(2, z));
+    const T* p = reinterpret_cast<const T*>(b.data);
+    return double(p[((z - b.origin[2]) * b.extent[1] + (y - b.origin[1])) * b.extent[0] + (x - b.origin[0])]);
+  }
+
+  // Central differences at the 8 corners (one-sided at the volume's faces), in index units.
+  void compute_gradients() {
+    for (int k = 0; k < 8; ++k) {
+      const int64_t x = cell_[0] + (k & 1), y = cell_[1] + ((k >> 1) & 1), z = cell_[2] + (k >> 2);
+      const int64_t axis_size[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
+      const int64_t c[3] = {x, y, z};
+      Vec3 g;
+      for (int a = 0; a < 3; ++a) {
+        int64_t lo[3] = {x, y, z}, hi[3] = {x, y, z};
+        lo[a] = std::max<int64_t>(0, c[a] - 1);
+        hi[a] = std::min<int64_t>(axis_size[a] - 1, c[a] + 1);
+        const double span = double(hi[a] - lo[a]);
+        g[a] = span > 0 ? (voxel(hi[0], hi[1], hi[2]) - voxel(lo[0], lo[1], lo[2])) / span : 0.0;
+      }
+      corner_gradient_[k] = g;
+    }
+    gradients_ready_ = true;
+  }
+
+  Vec3 gradient(Vec3 local) {
+    if (!gradients_ready_) compute_gradients();
+    const double u = std::clamp(local.x, 0.0, 1.0), v = std::clamp(local.y, 0.0, 1.0), w = std::clamp(local.z, 0.0, 1.0);
+    Vec3 g;
+    for (int k = 0; k < 8; ++k) {
+      const double weight = ((k & 1) ? u : 1 - u) * (((k >> 1) & 1) ? v : 1 - v) * ((k >> 2) ? w : 1 - w);
+      g = g + corner_gradient_[k] * weight;
+    }
+    if (length(g) == 0) {
+      // Flat gradient field: fall back to the trilinear field's own derivative.
+      for (int k = 0; k < 8; ++k) {
+        const double sx = (k & 1) ? 1 : -1, sy = ((k >> 1) & 1) ? 1 : -1, sz = (k >> 2) ? 1 : -1;
+        const double wx = ((k >> 1) & 1 ? v : 1 - v) * ((k >> 2) ? w : 1 - w);
+        const double wy = ((k & 1) ? u : 1 - u) * ((k >> 2) ? w : 1 - w);
+        const double wz = ((k & 1) ? u : 1 - u) * ((k >> 1) & 1 ? v : 1 - v);
+        g = g + Vec3{sx * wx, sy * wy, sz * wz} * corner_[k];
+      }
+    }
+    return g;
+  }
+
+  BrickAccessor accessor_;
+  const Camera& camera_;
+  const Scene& scene_;
+  Dims dims_, cells_;
+  Vec3 inverse_dir_, inverse_spacing_, light_;
+  uint32_t cell_[3] = {0, 0, 0};
+  double corner_[8] = {};
+  Vec3 corner_gradient_[8];
+  bool gradients_ready_ = false;
+};
+
+}  // namespace matryoshka

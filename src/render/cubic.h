@@ -1,0 +1,113 @@
+// The trilinear field along a ray through one cell is a cubic in the ray parameter. This header
+// builds it and finds its roots on a segment, in double precision.
+#pragma once
+#include <cmath>
+#include <utility>
+
+#include "render/vec3.h"
+
+namespace matryoshka {
+
+struct Cubic {
+  double a = 0, b = 0, c = 0, d = 0;  // a s^3 + b s^2 + c s + d
+  double operator()(double s) const { return ((a * s + b) * s + c) * s + d; }
+  double derivative(double s) const { return (3 * a * s + 2 * b) * s + c; }
+};
+
+// f(entry + s * direction) - isovalue, with `rho` the corner values minus the isovalue (subtracted
+// first, so a large common offset cancels before any product is formed). Corner k is at
+// (k & 1, (k >> 1) & 1, k >> 2) in the cell's local [0,1]^3 coordinates.
+inline Cubic ray_cubic(const double rho[8], Vec3 entry, Vec3 direction) {
+  // Each corner weight is a product of three linear factors u_i(s) = p_i + s q_i.
+  const double px[2] = {1 - entry.x, entry.x}, qx[2] = {-direction.x, direction.x};
+  const double py[2] = {1 - entry.y, entry.y}, qy[2] = {-direction.y, direction.y};
+  const double pz[2] = {1 - entry.z, entry.z}, qz[2] = {-direction.z, direction.z};
+  Cubic f;
+  for (int k = 0; k < 8; ++k) {
+    const int i = k & 1, j = (k >> 1) & 1, l = k >> 2;
+    const double r = rho[k];
+    if (r == 0) continue;
+    const double a0 = px[i], a1 = qx[i], b0 = py[j], b1 = qy[j], c0 = pz[l], c1 = qz[l];
+    f.a += r * a1 * b1 * c1;
+    f.b += r * (a0 * b1 * c1 + a1 * b0 * c1 + a1 * b1 * c0);
+    f.c += r * (a1 * b0 * c0 + a0 * b1 * c0 + a0 * b0 * c1);
+    f.d += r * a0 * b0 * c0;
+  }
+  return f;
+}
+
+// Real roots of a x^2 + b x + c in ascending order (the stable formula); returns how many.
+inline int quadratic_roots(double a, double b, double c, double out[2]) {
+  if (a == 0) {
+    if (b == 0) return 0;
+    out[0] = -c / b;
+    return 1;
+  }
+  const double disc = b * b - 4 * a * c;
+  if (disc < 0) return 0;
+  const double s = std::sqrt(disc);
+  const double q = -0.5 * (b + (b >= 0 ? s : -s));
+  double r0 = q / a, r1 = q != 0 ? c / q : -b / a - r0;
+  if (r0 > r1) std::swap(r0, r1);
+  out[0] = r0;
+  out[1] = r1;
+  return disc == 0 ? 1 : 2;
+}
+
+// One root of a monotone cubic on [lo, hi] with f(lo), f(hi) of opposite signs: Newton steps kept
+// inside a shrinking bracket, bisection when Newton leaves it.
+inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo) {
+  double x = 0.5 * (lo + hi);
+  for (int iteration = 0; iteration < 100; ++iteration) {
+    const double fx = f(x);
+    if (fx == 0) return x;
+    if ((fx < 0) == (f_lo < 0)) {
+      lo = x;
+      f_lo = fx;
+    } else {
+      hi = x;
+    }
+    const double slope = f.derivative(x);
+    double next = slope != 0 ? x - fx / slope : 0.5 * (lo + hi);
+    if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
+    if (std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x)) || hi - lo <= 1e-15 * (1 + std::fabs(lo))) return next;
+    x = next;
+  }
+  return x;
+}
+
+// All roots of f in [0, length): crossings and touching (double) roots, ascending. At most 3.
+inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
+  double split[4];
+  int n = 0;
+  split[n++] = 0;
+  double critical[2];
+  const int nc = quadratic_roots(3 * f.a, 2 * f.b, f.c, critical);
+  for (int i = 0; i < nc; ++i)
+    if (critical[i] > 0 && critical[i] < length) split[n++] = critical[i];
+  split[n++] = length;
+  // Tolerance for a touching root: the size of rounding in evaluating f near the extremum.
+  const double scale = std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c) + std::fabs(f.d);
+  const double touch = 1e-12 * scale;
+  int roots = 0;
+  double f_start = f(split[0]);
+  if (f_start == 0) out[roots++] = 0;
+  for (int i = 0; i + 1 < n; ++i) {
+    const double lo = split[i], hi = split[i + 1];
+    const double f_lo = i == 0 ? f_start : f(lo);
+    const double f_hi = f(hi);
+    if (i > 0 && std::fabs(f_lo) <= touch && (roots == 0 || out[roots - 1] < lo)) {
+      // An extremum on the isovalue: the ray touches the surface.
+      out[roots++] = lo;
+      continue;
+    }
+    if ((f_lo < 0 && f_hi > 0) || (f_lo > 0 && f_hi < 0)) {
+      const double r = bracketed_root(f, lo, hi, f_lo);
+      if (r < length && (roots == 0 || r > out[roots - 1])) out[roots++] = r;
+    }
+    if (roots == 3) break;
+  }
+  return roots;
+}
+
+}  // namespace matryoshka

@@ -1,0 +1,87 @@
+#include "render/image_io.h"
+
+#include <png.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <limits>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/output_file.h"
+
+namespace matryoshka {
+
+Image::Image(uint32_t w, uint32_t h)
+    : width(w), height(h), rgba(uint64_t(w) * h * 4, 0.0f), depth(uint64_t(w) * h, std::numeric_limits<float>::infinity()) {}
+
+std::vector<uint8_t> to_rgba8(const Image& image, const float bg[4]) {
+  std::vector<uint8_t> out(uint64_t(image.width) * image.height * 4);
+  for (uint64_t p = 0; p < uint64_t(image.width) * image.height; ++p) {
+    const float* c = image.rgba.data() + 4 * p;
+    const float a = c[3];
+    const float out_a = a + (1 - a) * bg[3];
+    for (int k = 0; k < 3; ++k) {
+      const float premultiplied = c[k] + (1 - a) * bg[k] * bg[3];
+      const float straight = out_a > 0 ? premultiplied / out_a : 0.0f;
+      out[4 * p + k] = uint8_t(std::lround(std::clamp(straight, 0.0f, 1.0f) * 255.0f));
+    }
+    out[4 * p + 3] = uint8_t(std::lround(std::clamp(out_a, 0.0f, 1.0f) * 255.0f));
+  }
+  return out;
+}
+
+namespace {
+void png_write_to_output(png_structp png, png_bytep data, png_size_t length) {
+  static_cast<OutputFile*>(png_get_io_ptr(png))->append(data, length);
+}
+void png_flush_output(png_structp) {}
+}  // namespace
+
+void write_png(const std::string& path, const Image& image, const float background[4]) {
+  const std::vector<uint8_t> pixels = to_rgba8(image, background);
+  OutputFile out(path);
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
+  png_infop info = png ? png_create_info_struct(png) : nullptr;
+  if (!png || !info) fail(path, "libpng initialisation failed");
+  if (setjmp(png_jmpbuf(png))) {
+    png_destroy_write_struct(&png, &info);
+    fail(path, "libpng failed while writing");
+  }
+  png_set_write_fn(png, &out, png_write_to_output, png_flush_output);
+  png_set_IHDR(png, info, image.width, image.height, 8, PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE,
+               PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+  png_write_info(png, info);
+  for (uint32_t j = 0; j < image.height; ++j)
+    png_write_row(png, const_cast<png_bytep>(pixels.data() + uint64_t(j) * image.width * 4));
+  png_write_end(png, nullptr);
+  png_destroy_write_struct(&png, &info);
+  out.commit();
+}
+
+void write_pfm(const std::string& path, const std::vector<float>& values, uint32_t width, uint32_t height) {
+  OutputFile out(path);
+  const std::string header = "Pf\n" + std::to_string(width) + " " + std::to_string(height) + "\n-1.0\n";
+  out.append(header.data(), header.size());
+  for (uint32_t row = height; row-- > 0;) out.append(values.data() + uint64_t(row) * width, uint64_t(width) * 4);
+  out.commit();
+}
+
+std::vector<float> read_pfm(const std::string& path, uint32_t& width, uint32_t& height) {
+  std::ifstream in(path, std::ios::binary);
+  std::string magic;
+  double scale;
+  in >> magic >> width >> height >> scale;
+  in.get();
+  if (magic != "Pf" || scale >= 0) fail(path, "not a little-endian single-channel PFM");
+  std::vector<float> values(uint64_t(width) * height);
+  for (uint32_t row = height; row-- > 0;)
+    in.read(reinterpret_cast<char*>(values.data() + uint64_t(row) * width), std::streamsize(width) * 4);
+  if (!in) fail(path, "PFM truncated");
+  return values;
+}
+
+}  // namespace matryoshka

@@ -1,0 +1,144 @@
+#include "render/render_session.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+
+#include "core/error.h"
+#include "core/resource_usage.h"
+
+namespace matryoshka {
+
+std::string default_tree_for_volume(const std::string& volume_path) {
+  std::filesystem::path p(volume_path);
+  p.replace_extension(".tree");
+  return p.string();
+}
+
+RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
+  if (scene_.surfaces.empty()) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
+  if (scene_.surfaces.size() > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
+  if (scene_.volume_path.empty()) throw Error("the scene names no volume", 2);
+  volume_ = std::make_unique<Volume>(scene_.volume_path);
+  if (scene_.renderer == RendererKind::matryoshka) {
+    if (scene_.tree_path.empty()) scene_.tree_path = default_tree_for_volume(scene_.volume_path);
+    if (!std::filesystem::exists(scene_.tree_path))
+      throw Error(scene_.tree_path + ": no tree file; build one with 'matryoshka preprocess " + scene_.volume_path +
+                  " -o " + scene_.tree_path + "'");
+    tree_ = std::make_unique<IntervalTree>(scene_.tree_path);
+    tree_->check_volume(*volume_);
+  }
+  for (const Surface& s : scene_.surfaces) {
+    if (!std::isfinite(s.isovalue)) throw Error("isovalue must be finite", 2);
+    if (s.isovalue < volume_->header().value_min || s.isovalue > volume_->header().value_max) {
+      char text[256];
+      std::snprintf(text, sizeof text, "isovalue %g is outside the data range [%g, %g]: that surface is empty",
+                    s.isovalue, volume_->header().value_min, volume_->header().value_max);
+      warnings_.push_back(text);
+    }
+  }
+}
+
+RenderSession::~RenderSession() = default;
+
+void RenderSession::prepare() {
+  if (prepared_) return;
+  active_cells_.assign(scene_.surfaces.size(), 0);
+  if (scene_.renderer == RendererKind::matryoshka) {
+    layers_ = std::make_unique<MatryoshkaLayers>(volume_->cell_dims());
+    const double start = now_seconds();
+    for (uint32_t s = 0; s < scene_.surfaces.size(); ++s) {
+      const QueryStats q = tree_->query(*volume_, scene_.surfaces[s].isovalue,
+                                        [&](std::span<const ActiveCell> cells) { layers_->insert(cells, s); });
+      active_cells_[s] = q.active_cells;
+    }
+    query_seconds_ = now_seconds() - start;
+    const double sort_start = now_seconds();
+    layers_->finish();
+    layer_seconds_ = now_seconds() - sort_start;
+  } else if (scene_.renderer == RendererKind::raycast) {
+    const double start = now_seconds();
+    macrocells_ = std::make_unique<MacrocellGrid>(*volume_);
+    layer_seconds_ = now_seconds() - start;
+  }
+  prepared_ = true;
+}
+
+FrameResult RenderSession::render(const CameraSpec& spec) {
+  prepare();
+  FrameResult r;
+  r.azimuth = spec.azimuth;
+  r.elevation = spec.elevation;
+  r.camera = make_camera(spec, volume_->dims(), volume_->header().spacing);
+  const double start = now_seconds();
+  if (scene_.renderer == RendererKind::matryoshka) render_matryoshka_frame(*volume_, *layers_, r.camera, scene_, r.image, r.stats);
+  else render_raycast_frame(*volume_, macrocells_.get(), r.camera, scene_, r.image, r.stats);
+  r.seconds = now_seconds() - start;
+  return r;
+}
+
+namespace {
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+}
+}  // namespace
+
+nlohmann::json run_render_job(const RenderJob& job) {
+  RenderSession session(job.scene);
+  for (const auto& w : session.warnings()) std::fprintf(stderr, "matryoshka: warning: %s\n", w.c_str());
+  session.prepare();
+  std::vector<CameraSpec> views;
+  if (job.orbit_frames == 0) {
+    views.push_back(job.scene.camera);
+  } else {
+    for (uint32_t k = 0; k < job.orbit_frames; ++k) {
+      CameraSpec c = job.scene.camera;
+      c.direction.reset();
+      c.azimuth = job.scene.camera.azimuth + 360.0 * k / job.orbit_frames;
+      views.push_back(c);
+    }
+  }
+  nlohmann::json frames = nlohmann::json::array();
+  std::vector<double> seconds;
+  nlohmann::json camera_json;
+  for (size_t k = 0; k < views.size(); ++k) {
+    FrameResult f = session.render(views[k]);
+    seconds.push_back(f.seconds);
+    frames.push_back({{"azimuth", f.azimuth}, {"elevation", f.elevation}, {"seconds", f.seconds},
+                      {"cells_visited", f.stats.cells_visited}, {"cells_culled", f.stats.cells_culled},
+                      {"cells_no_pixel", f.stats.cells_no_pixel}, {"pixels_intersected", f.stats.pixels_intersected},
+                      {"hits", f.stats.hits}});
+    if (k == 0) {
+      camera_json = f.camera.to_json();
+      if (!job.png_path.empty()) write_png(job.png_path, f.image, job.scene.background.data());
+      if (!job.depth_path.empty()) write_pfm(job.depth_path, f.image.depth, f.image.width, f.image.height);
+    }
+  }
+  uint64_t active_total = 0;
+  for (uint64_t a : session.active_cells()) active_total += a;
+  const Volume& v = session.volume();
+  uint64_t active_bytes = active_total * 8 * voxel_size(v.type());
+  return {{"renderer", renderer_name(job.scene.renderer)},
+          {"volume", job.scene.volume_path},
+          {"tree", job.scene.tree_path},
+          {"image", job.png_path},
+          {"width", job.scene.camera.width},
+          {"height", job.scene.camera.height},
+          {"seconds_per_frame", median(seconds)},
+          {"frames", frames},
+          {"active_cells", active_total},
+          {"active_cells_per_surface", session.active_cells()},
+          {"query_seconds", session.query_seconds()},
+          {"layer_seconds", session.layer_seconds()},
+          {"layer_bytes", session.layer_bytes()},
+          {"bytes_touched", v.bytes_touched()},
+          {"bricks_touched", v.bricks_touched()},
+          {"volume_bytes", v.file_size()},
+          {"active_cell_voxel_bytes", active_bytes},
+          {"camera", camera_json},
+          {"warnings", session.warnings()}};
+}
+
+}  // namespace matryoshka

@@ -1,0 +1,69 @@
+// A rendering session: the volume and tree opened once, the scene's isovalues queried once into
+// Matryoshka layers, then any number of frames. This is what `matryoshka render` and the
+// benchmarks drive.
+#pragma once
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "layers/matryoshka_layers.h"
+#include "render/renderers.h"
+#include "render/scene.h"
+#include "tree/interval_tree.h"
+#include "volume/volume.h"
+
+namespace matryoshka {
+
+struct FrameResult {
+  Camera camera;
+  Image image;
+  FrameStats stats;
+  double seconds = 0;
+  double azimuth = 0, elevation = 0;
+};
+
+class RenderSession {
+ public:
+  // Opens the scene's volume and (for the Matryoshka renderer) its tree; checks they belong together.
+  explicit RenderSession(Scene scene);
+  ~RenderSession();
+
+  const Scene& scene() const { return scene_; }
+  const Volume& volume() const { return *volume_; }
+  // Queries each surface's isovalue and fills the layers (Matryoshka) or the macrocells (raycast).
+  void prepare();
+  FrameResult render(const CameraSpec& camera);
+
+  std::vector<uint64_t> active_cells() const { return active_cells_; }
+  double query_seconds() const { return query_seconds_; }
+  double layer_seconds() const { return layer_seconds_; }
+  uint64_t layer_bytes() const { return layers_ ? layers_->bytes() : 0; }
+  const std::vector<std::string>& warnings() const { return warnings_; }
+
+ private:
+  Scene scene_;
+  std::unique_ptr<Volume> volume_;
+  std::unique_ptr<IntervalTree> tree_;
+  std::unique_ptr<MatryoshkaLayers> layers_;
+  std::unique_ptr<MacrocellGrid> macrocells_;
+  std::vector<uint64_t> active_cells_;
+  double query_seconds_ = 0, layer_seconds_ = 0;
+  std::vector<std::string> warnings_;
+  bool prepared_ = false;
+};
+
+// The default tree path for a volume: VOLUME with its extension replaced by ".tree".
+std::string default_tree_for_volume(const std::string& volume_path);
+
+struct RenderJob {
+  Scene scene;
+  uint32_t orbit_frames = 0;  // 0: one frame at the scene's camera
+  std::string png_path, depth_path;
+};
+
+// Renders the job, writes the PNG (first frame) and depth, and returns the JSON report.
+nlohmann::json run_render_job(const RenderJob& job);
+
+}  // namespace matryoshka

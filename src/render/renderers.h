@@ -1,0 +1,46 @@
+// The three frame renderers. All write premultiplied RGBA and first-hit depth into an Image, run
+// in parallel over screen tiles, and give the same image for any thread count.
+#pragma once
+#include <cstdint>
+#include <vector>
+
+#include "layers/matryoshka_layers.h"
+#include "render/camera.h"
+#include "render/cell_shader.h"
+#include "render/image_io.h"
+#include "render/scene.h"
+#include "volume/volume.h"
+
+namespace matryoshka {
+
+// Matryoshka: the layers' front-to-back cell order, each cell projected (one hull per frame),
+// culled against the opacity buffer, rasterised and intersected.
+void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
+                             const Scene& scene, Image& image, FrameStats& stats);
+
+// Min and max of the voxels of each block of `size`^3 cells: the empty-space skipping structure
+// of the classic ray caster (Parker et al.). Built by reading the whole volume once.
+class MacrocellGrid {
+ public:
+  MacrocellGrid(const Volume& volume, uint32_t size = 8);
+  uint32_t size() const { return size_; }
+  const Dims& counts() const { return counts_; }
+  bool spans(uint64_t mx, uint64_t my, uint64_t mz, double q) const {
+    const uint64_t i = (mz * counts_[1] + my) * counts_[0] + mx;
+    return minimum_[i] <= q && q <= maximum_[i];
+  }
+  uint64_t bytes() const { return (minimum_.size() + maximum_.size()) * sizeof(double); }
+
+ private:
+  uint32_t size_;
+  Dims counts_;
+  std::vector<double> minimum_, maximum_;
+};
+
+// Ray casting: a 3D DDA along every pixel's ray. With `macrocells` null it visits every cell (the
+// reference renderer, ground truth for ordering); with a grid it skips blocks that hold no
+// isovalue (the ray-casting baseline).
+void render_raycast_frame(const Volume& volume, const MacrocellGrid* macrocells, const Camera& camera,
+                          const Scene& scene, Image& image, FrameStats& stats);
+
+}  // namespace matryoshka

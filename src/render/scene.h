@@ -1,0 +1,46 @@
+// What a frame shows: isosurfaces with colour and opacity, shading, camera, image size, background.
+// Read from a scene JSON file or assembled from command-line flags.
+#pragma once
+#include <array>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "render/camera.h"
+
+namespace matryoshka {
+
+struct Surface {
+  double isovalue = 0;
+  std::array<float, 3> color{0.9f, 0.75f, 0.55f};
+  float opacity = 1;
+};
+
+struct Shading {
+  bool enabled = true;  // off: flat colour, and no gradients are computed
+  double ambient = 0.15, diffuse = 0.75, specular = 0.25, shininess = 40;
+};
+
+enum class RendererKind { matryoshka, reference, raycast };
+bool parse_renderer(const std::string& name, RendererKind& out);
+const char* renderer_name(RendererKind kind);
+
+struct Scene {
+  std::string volume_path, tree_path;
+  std::vector<Surface> surfaces;
+  CameraSpec camera;
+  Shading shading;
+  std::array<float, 4> background{0.08f, 0.08f, 0.1f, 1.0f};
+  RendererKind renderer = RendererKind::matryoshka;
+  float opaque_threshold = 0.995f;
+};
+
+// Parses "56" or "56:r,g,b,a" (components in [0, 1]).
+Surface parse_surface(const std::string& text);
+// Reads a scene file (paths inside it are relative to the file); throws Error naming the field.
+Scene load_scene(const std::string& path);
+nlohmann::json scene_to_json(const Scene& scene);
+
+}  // namespace matryoshka

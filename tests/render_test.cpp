@@ -1,0 +1,255 @@
+// The Matryoshka renderer against the reference renderer (every cell along every ray, in ray
+// order): the same image up to rounding, for many volumes, views and multi-surface scenes.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "core/error.h"
+#include "core/parallel.h"
+#include "generate/procedural.h"
+#include "render/render_session.h"
+#include "test_support.h"
+#include "tree/tree_build.h"
+
+namespace matryoshka {
+namespace {
+
+using testing::ScratchDirectory;
+
+struct Comparison {
+  uint64_t pixels = 0, over_one = 0;
+  float worst = 0;
+};
+
+Comparison compare(const Image& a, const Image& b) {
+  Comparison c;
+  c.pixels = uint64_t(a.width) * a.height;
+  for (uint64_t p = 0; p < c.pixels; ++p) {
+    float d = 0;
+    for (int k = 0; k < 4; ++k) d = std::max(d, std::fabs(a.rgba[4 * p + k] - b.rgba[4 * p + k]));
+    c.worst = std::max(c.worst, d);
+    if (d > 1.0f / 255.0f) ++c.over_one;
+  }
+  return c;
+}
+
+std::string make_volume(const ScratchDirectory& dir, const std::string& name, Field field, Dims dims,
+                        VoxelType type = VoxelType::u8, std::array<double, 3> spacing = {1, 1, 1}) {
+  GenerateOptions g;
+  g.field = field;
+  g.dims = dims;
+  g.type = type;
+  g.spacing = spacing;
+  g.brick_edge = 16;
+  const std::string path = dir.path(name + ".vol");
+  generate_volume(path, g);
+  Volume volume(path);
+  TreeBuildOptions o;
+  o.variant = TreeVariant::ordered;
+  build_tree(volume, dir.path(name + ".tree"), o);
+  return path;
+}
+
+void expect_matches_reference(const std::string& volume, std::vector<Surface> surfaces, CameraSpec camera,
+                              const std::string& label) {
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = surfaces;
+  scene.camera = camera;
+  scene.renderer = RendererKind::matryoshka;
+  RenderSession matryoshka(scene);
+  scene.renderer = RendererKind::reference;
+  RenderSession reference(scene);
+  const FrameResult a = matryoshka.render(camera), b = reference.render(camera);
+  const Comparison c = compare(a.image, b.image);
+  EXPECT_LE(double(c.over_one), 0.001 * double(c.pixels)) << label << ": " << c.over_one << " pixels differ by > 1/255";
+  EXPECT_LE(c.worst, 8.0f / 255.0f) << label;
+  uint64_t covered = 0;
+  for (uint64_t p = 0; p < c.pixels; ++p) covered += b.image.rgba[4 * p + 3] > 0;
+  EXPECT_GT(covered, c.pixels / 50) << label << ": the scene shows almost nothing, the test would prove little";
+}
+
+std::vector<CameraSpec> views(uint32_t size) {
+  std::vector<CameraSpec> out;
+  const double angles[][2] = {{0, 0}, {90, 0}, {180, 0}, {270, 0}, {0, 90}, {0, -90}, {45, 0}, {0, 45},
+                              {45, 35.26439}, {225, -35.26439}, {30, 25}, {-70, 60}, {137, -12}, {200, 80}};
+  for (const auto& a : angles) {
+    CameraSpec c;
+    c.azimuth = a[0];
+    c.elevation = a[1];
+    c.width = c.height = size;
+    out.push_back(c);
+  }
+  return out;
+}
+
+TEST(Render, OpaqueSurfaceMatchesReferenceFromManyViews) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "noise", Field::noise, {40, 36, 33});
+  for (const CameraSpec& c : views(96))
+    expect_matches_reference(v, {Surface{120, {0.9f, 0.8f, 0.6f}, 1}}, c,
+                             "noise az " + std::to_string(c.azimuth) + " el " + std::to_string(c.elevation));
+}
+
+TEST(Render, SeveralTransparentSurfacesMatchReference) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "ml", Field::marschner_lobb, {41, 41, 41});
+  const std::vector<Surface> surfaces = {Surface{80, {0.2f, 0.4f, 0.9f}, 0.3f}, Surface{128, {0.9f, 0.3f, 0.2f}, 0.5f},
+                                         Surface{170, {0.9f, 0.9f, 0.3f}, 1.0f}};
+  for (const CameraSpec& c : views(80))
+    expect_matches_reference(v, surfaces, c, "ml az " + std::to_string(c.azimuth) + " el " + std::to_string(c.elevation));
+}
+
+TEST(Render, AnisotropicSpacingAndThinVolumes) {
+  ScratchDirectory dir;
+  const std::string a = make_volume(dir, "aniso", Field::torus, {30, 28, 20}, VoxelType::u8, {3.2, 3.2, 1.5});
+  const std::string thin = make_volume(dir, "thin", Field::noise, {40, 30, 2});
+  const std::string two = make_volume(dir, "two", Field::noise, {25, 3, 31});
+  for (const CameraSpec& c : views(72)) {
+    expect_matches_reference(a, {Surface{128, {0.8f, 0.8f, 0.8f}, 0.6f}, Surface{200, {0.8f, 0.2f, 0.2f}, 1}}, c,
+                             "aniso az " + std::to_string(c.azimuth) + " el " + std::to_string(c.elevation));
+  }
+  for (const std::string& v : {thin, two}) {
+    for (const CameraSpec& c : views(64)) {
+      Scene scene;
+      scene.volume_path = v;
+      scene.surfaces = {Surface{60, {0.8f, 0.8f, 0.8f}, 0.7f}};
+      scene.camera = c;
+      RenderSession m(scene);
+      scene.renderer = RendererKind::reference;
+      RenderSession r(scene);
+      const Comparison cmp = compare(m.render(c).image, r.render(c).image);
+      EXPECT_LE(double(cmp.over_one), 0.001 * double(cmp.pixels)) << v << " az " << c.azimuth << " el " << c.elevation;
+      EXPECT_LE(cmp.worst, 8.0f / 255.0f);
+    }
+  }
+}
+
+TEST(Render, FloatAndSignedVolumes) {
+  ScratchDirectory dir;
+  const std::string f = make_volume(dir, "f", Field::sphere, {33, 29, 31}, VoxelType::f32);
+  const std::string s = make_volume(dir, "s", Field::noise, {30, 30, 30}, VoxelType::i16);
+  CameraSpec c;
+  c.azimuth = 33;
+  c.elevation = 21;
+  c.width = c.height = 96;
+  expect_matches_reference(f, {Surface{0.5, {0.8f, 0.8f, 0.8f}, 1}}, c, "f32 sphere");
+  expect_matches_reference(s, {Surface{15000, {0.8f, 0.8f, 0.8f}, 0.5f}, Surface{16000, {0.9f, 0.2f, 0.2f}, 1}}, c, "i16 noise");
+}
+
+TEST(Render, RaycastBaselineMatchesReference) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});
+  CameraSpec c;
+  c.azimuth = 20;
+  c.elevation = 30;
+  c.width = c.height = 96;
+  Scene scene;
+  scene.volume_path = v;
+  scene.surfaces = {Surface{120, {0.9f, 0.8f, 0.6f}, 0.6f}, Surface{150, {0.9f, 0.2f, 0.2f}, 1}};
+  scene.renderer = RendererKind::raycast;
+  RenderSession raycast(scene);
+  scene.renderer = RendererKind::reference;
+  RenderSession reference(scene);
+  const Comparison cmp = compare(raycast.render(c).image, reference.render(c).image);
+  EXPECT_EQ(cmp.over_one, 0u);
+}
+
+TEST(Render, ImageIsIdenticalForOneAndTwoThreads) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "noise", Field::noise, {48, 48, 48});
+  Scene scene;
+  scene.volume_path = v;
+  scene.surfaces = {Surface{110, {0.2f, 0.4f, 0.9f}, 0.4f}, Surface{140, {0.9f, 0.3f, 0.2f}, 1}};
+  CameraSpec c;
+  c.width = 200;
+  c.height = 150;
+  Image one, two;
+  {
+    ThreadLimit limit(1);
+    RenderSession s(scene);
+    one = s.render(c).image;
+  }
+  {
+    ThreadLimit limit(2);
+    RenderSession s(scene);
+    two = s.render(c).image;
+  }
+  EXPECT_EQ(one.rgba, two.rgba);
+  EXPECT_EQ(one.depth, two.depth);
+}
+
+// The depth map's contract: origin + t*dir (camera JSON) lies on the isosurface.
+TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "sphere", Field::sphere, {41, 41, 41}, VoxelType::f32, {1, 1, 2});
+  Scene scene;
+  scene.volume_path = v;
+  scene.surfaces = {Surface{0.5, {0.8f, 0.8f, 0.8f}, 1}};
+  CameraSpec c;
+  c.azimuth = 40;
+  c.elevation = 10;
+  c.width = c.height = 64;
+  RenderSession s(scene);
+  const FrameResult f = s.render(c);
+  Volume volume(v);
+  int checked = 0;
+  for (uint32_t j = 0; j < 64; ++j)
+    for (uint32_t i = 0; i < 64; ++i) {
+      const float t = f.image.depth[j * 64 + i];
+      if (!std::isfinite(t)) continue;
+      const Vec3 p = f.camera.ray_origin(i, j) + f.camera.dir * double(t);
+      // Trilinear value at p, interpolated independently here.
+      const double x = std::clamp(p.x, 0.0, 39.999), y = std::clamp(p.y, 0.0, 39.999), z = std::clamp(p.z, 0.0, 39.999);
+      const uint64_t ix = uint64_t(x), iy = uint64_t(y), iz = uint64_t(z);
+      const double u = x - ix, w = y - iy, r = z - iz;
+      double value = 0;
+      for (int k = 0; k < 8; ++k)
+        value += volume.voxel(ix + (k & 1), iy + ((k >> 1) & 1), iz + (k >> 2)) * ((k & 1) ? u : 1 - u) *
+                 (((k >> 1) & 1) ? w : 1 - w) * ((k >> 2) ? r : 1 - r);
+      EXPECT_NEAR(value, 0.5, 1e-4) << i << "," << j;
+      ++checked;
+    }
+  EXPECT_GT(checked, 300);
+}
+
+TEST(Render, BadScenesGiveClearErrors) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "s", Field::sphere, {20, 20, 20});
+  const std::string other = make_volume(dir, "o", Field::torus, {20, 20, 20});
+  Scene scene;
+  scene.volume_path = v;
+  scene.surfaces = {Surface{100, {1, 1, 1}, 1}};
+  scene.tree_path = dir.path("o.tree");
+  EXPECT_THROW(RenderSession s(scene), Error);  // a tree of another volume
+  scene.tree_path = dir.path("missing.tree");
+  EXPECT_THROW(RenderSession s(scene), Error);
+  scene.tree_path.clear();
+  RenderSession ok(scene);
+  CameraSpec c;
+  c.width = 0;
+  EXPECT_THROW(ok.render(c), Error);
+  c.width = 100000;
+  c.height = 10;
+  EXPECT_THROW(ok.render(c), Error);
+  c.width = c.height = 16;
+  c.direction = Vec3{0, 0, 0};
+  EXPECT_THROW(ok.render(c), Error);
+  // Outside the data range: a warning and an empty (background) image.
+  scene.surfaces = {Surface{1000, {1, 1, 1}, 1}};
+  RenderSession empty(scene);
+  EXPECT_FALSE(empty.warnings().empty());
+  c.direction.reset();
+  const FrameResult f = empty.render(c);
+  for (float x : f.image.rgba) EXPECT_EQ(x, 0.0f);
+}
+
+TEST(Render, AneurismMatchesReference) {
+  MATRYOSHKA_REQUIRE_SHARED(nhdr, "aneurism/aneurism.nhdr");
+  (void)nhdr;
+  GTEST_SKIP() << "covered by the benchmark; the reference renderer is too slow at 256^3 for the unit suite";
+}
+
+}  // namespace
+}  // namespace matryoshka
