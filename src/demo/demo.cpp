@@ -29,12 +29,12 @@ nlohmann::json run_demo(const DemoOptions& options) {
   RenderJob job;
   job.scene.volume_path = volume_path;
   job.scene.tree_path = tree_path;
-  job.scene.surfaces = {Surface{70, {0.35f, 0.55f, 0.95f}, 0.35f}, Surface{110, {0.95f, 0.72f, 0.45f}, 1.0f}};
+  job.scene.surfaces = {Surface{45, {0.35f, 0.55f, 0.95f}, 0.25f}, Surface{85, {0.95f, 0.72f, 0.45f}, 1.0f}};
   job.scene.camera.azimuth = 35;
   job.scene.camera.elevation = 25;
   job.scene.camera.width = job.scene.camera.height = options.size;
   job.png_path = png_path;
-  std::fprintf(stderr, "demo: rendering isovalues 70 (translucent) and 110 at %ux%u\n", options.size, options.size);
+  std::fprintf(stderr, "demo: rendering isovalues 45 (translucent) and 85 at %ux%u\n", options.size, options.size);
   nlohmann::json report = run_render_job(job);
   report["build"] = build.to_json();
   std::fprintf(stderr, "demo: %llu active cells, %.1f ms per frame\n",

@@ -87,21 +87,22 @@ double field_value(Field field, const Dims& dims, uint64_t seed, double x, doubl
       return (1.0 - std::sin(pi * w / 2.0) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha));
     }
     case Field::noise: {
-      // Ridged octaves: 1 - |2n - 1| peaks on the n = 0.5 level set, giving thin sheets that
-      // cross into tubes; a large-scale envelope makes a bounded "crown" like the bonsai.
-      const double base = 24.0 / min_dim * 4.0;
-      double sum = 0, weight = 0.6, total = 0;
+      // Ridged octaves: 1 - |2n - 1| peaks on the n = 0.5 level set of each octave; sharpening
+      // the ridges turns those level sets into thin sheets and, where two octaves' ridges meet,
+      // tubes, like the branches of the bonsai. A radial envelope bounds the "crown".
+      const double base = 3.0 / min_dim;  // three lattice cells across the volume at octave 0
+      double sum = 0, weight = 1.0, total = 0;
       for (int octave = 0; octave < 4; ++octave) {
-        const double f = base * double(1 << octave) / 4.0;
+        const double f = base * double(1 << octave);
         const double n = value_noise(x * f, y * f, z * f, seed + uint64_t(octave) * 1013);
         const double ridge = 1.0 - std::fabs(2.0 * n - 1.0);
-        sum += weight * ridge * ridge;
+        sum += weight * ridge * ridge * ridge * ridge;
         total += weight;
-        weight *= 0.55;
+        weight *= 0.5;
       }
       const double r = std::sqrt((x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz)) / (0.5 * min_dim);
-      const double envelope = std::clamp(1.15 - r, 0.0, 1.0);
-      return std::clamp(sum / total * envelope, 0.0, 1.0);
+      const double envelope = std::clamp(1.25 - r, 0.0, 1.0);
+      return std::clamp(sum / total * envelope * 1.2, 0.0, 1.0);
     }
   }
   return 0;
