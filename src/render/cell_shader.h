@@ -78,6 +78,7 @@ class CellShader {
       mx = std::max(mx, corner_[k]);
     }
     gradients_ready_ = false;
+    trilinear_ = Trilinear::from_corners(corner_);
     uint32_t active = 0;
     for (uint32_t m = candidates; m; m &= m - 1) {
       const int s = __builtin_ctz(m);
@@ -105,10 +106,7 @@ class CellShader {
     int n = 0;
     for (uint32_t m = surfaces; m; m &= m - 1) {
       const int s = __builtin_ctz(m);
-      double rho[8];
-      const double q = scene_.surfaces[s].isovalue;
-      for (int k = 0; k < 8; ++k) rho[k] = corner_[k] - q;
-      const Cubic f = ray_cubic(rho, entry, camera_.dir);
+      const Cubic f = trilinear_.along(entry, camera_.dir, scene_.surfaces[s].isovalue);
       double roots[3];
       const int r = cubic_roots_on_segment(f, length, roots);
       for (int k = 0; k < r; ++k) hits[n++] = {roots[k], s};
@@ -148,21 +146,44 @@ class CellShader {
     return double(p[((z - b.origin[2]) * b.extent[1] + (y - b.origin[1])) * b.extent[0] + (x - b.origin[0])]);
   }
 
-  // Central differences at the 8 corners (one-sided at the volume's faces), in index units.
+  // Central differences at the 8 corners (one-sided at the volume's faces), in index units, from
+  // the 4x4x4 voxels around the cell: one brick lookup when the block lies in one brick.
   void compute_gradients() {
+    double block[4][4][4];
+    const int64_t x0 = int64_t(cell_[0]) - 1, y0 = int64_t(cell_[1]) - 1, z0 = int64_t(cell_[2]) - 1;
+    const BrickView& b = accessor_.brick_of_cell(cell_[0], cell_[1], cell_[2]);
+    const int64_t lx = x0 - int64_t(b.origin[0]), ly = y0 - int64_t(b.origin[1]), lz = z0 - int64_t(b.origin[2]);
+    if (lx >= 0 && ly >= 0 && lz >= 0 && lx + 3 < int64_t(b.extent[0]) && ly + 3 < int64_t(b.extent[1]) &&
+        lz + 3 < int64_t(b.extent[2])) {
+      const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
+      const T* p = reinterpret_cast<const T*>(b.data) + uint64_t(lz) * slice + uint64_t(ly) * row + uint64_t(lx);
+      for (int k = 0; k < 4; ++k)
+        for (int j = 0; j < 4; ++j)
+          for (int i = 0; i < 4; ++i) block[k][j][i] = double(p[k * slice + j * row + i]);
+    } else {
+      for (int k = 0; k < 4; ++k)
+        for (int j = 0; j < 4; ++j)
+          for (int i = 0; i < 4; ++i) block[k][j][i] = voxel(x0 + i, y0 + j, z0 + k);
+    }
+    // At a face the outer neighbour is clamped onto the face voxel: difference over one step.
+    const int64_t c[3] = {int64_t(cell_[0]), int64_t(cell_[1]), int64_t(cell_[2])};
+    const int64_t n[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
     for (int k = 0; k < 8; ++k) {
-      const int64_t x = cell_[0] + (k & 1), y = cell_[1] + ((k >> 1) & 1), z = cell_[2] + (k >> 2);
-      const int64_t axis_size[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
-      const int64_t c[3] = {x, y, z};
-      Vec3 g;
+      const int dx = k & 1, dy = (k >> 1) & 1, dz = k >> 2;
+      const int d[3] = {dx, dy, dz};
+      double span[3];
+      int lo[3], hi[3];
       for (int a = 0; a < 3; ++a) {
-        int64_t lo[3] = {x, y, z}, hi[3] = {x, y, z};
-        lo[a] = std::max<int64_t>(0, c[a] - 1);
-        hi[a] = std::min<int64_t>(axis_size[a] - 1, c[a] + 1);
-        const double span = double(hi[a] - lo[a]);
-        g[a] = span > 0 ? (voxel(hi[0], hi[1], hi[2]) - voxel(lo[0], lo[1], lo[2])) / span : 0.0;
+        const int64_t v = c[a] + d[a];
+        const bool at_low = v == 0, at_high = v == n[a] - 1;
+        lo[a] = at_low ? d[a] + 1 : d[a];
+        hi[a] = at_high ? d[a] + 1 : d[a] + 2;
+        span[a] = double(hi[a] - lo[a]);
       }
-      corner_gradient_[k] = g;
+      const int bx = dx + 1, by = dy + 1, bz = dz + 1;
+      corner_gradient_[k] = {span[0] > 0 ? (block[bz][by][hi[0]] - block[bz][by][lo[0]]) / span[0] : 0.0,
+                             span[1] > 0 ? (block[bz][hi[1]][bx] - block[bz][lo[1]][bx]) / span[1] : 0.0,
+                             span[2] > 0 ? (block[hi[2]][by][bx] - block[lo[2]][by][bx]) / span[2] : 0.0};
     }
     gradients_ready_ = true;
   }
@@ -195,6 +216,7 @@ class CellShader {
   Vec3 inverse_dir_, inverse_spacing_, light_;
   uint32_t cell_[3] = {0, 0, 0};
   double corner_[8] = {};
+  Trilinear trilinear_{};
   Vec3 corner_gradient_[8];
   bool gradients_ready_ = false;
 };

@@ -36,6 +36,37 @@ inline Cubic ray_cubic(const double rho[8], Vec3 entry, Vec3 direction) {
   return f;
 }
 
+// The trilinear interpolant of a cell as a polynomial in local coordinates:
+// f = c0 + c1 x + c2 y + c3 z + c4 xy + c5 yz + c6 xz + c7 xyz. Every coefficient but c0 is a
+// difference of corner values, so a common offset in the data cancels exactly.
+struct Trilinear {
+  double c[8];
+  static Trilinear from_corners(const double f[8]) {
+    Trilinear t;
+    t.c[0] = f[0];
+    t.c[1] = f[1] - f[0];
+    t.c[2] = f[2] - f[0];
+    t.c[3] = f[4] - f[0];
+    t.c[4] = f[3] - f[1] - f[2] + f[0];
+    t.c[5] = f[6] - f[2] - f[4] + f[0];
+    t.c[6] = f[5] - f[1] - f[4] + f[0];
+    t.c[7] = f[7] - f[3] - f[5] - f[6] + f[1] + f[2] + f[4] - f[0];
+    return t;
+  }
+  // f(entry + s * d) - q as a cubic in s.
+  Cubic along(Vec3 e, Vec3 d, double q) const {
+    Cubic f;
+    f.a = c[7] * d.x * d.y * d.z;
+    f.b = c[4] * d.x * d.y + c[5] * d.y * d.z + c[6] * d.x * d.z +
+          c[7] * (d.x * d.y * e.z + d.x * e.y * d.z + e.x * d.y * d.z);
+    f.c = c[1] * d.x + c[2] * d.y + c[3] * d.z + c[4] * (e.x * d.y + e.y * d.x) + c[5] * (e.y * d.z + e.z * d.y) +
+          c[6] * (e.x * d.z + e.z * d.x) + c[7] * (d.x * e.y * e.z + e.x * d.y * e.z + e.x * e.y * d.z);
+    f.d = (c[0] - q) + c[1] * e.x + c[2] * e.y + c[3] * e.z + c[4] * e.x * e.y + c[5] * e.y * e.z + c[6] * e.x * e.z +
+          c[7] * e.x * e.y * e.z;
+    return f;
+  }
+};
+
 // Real roots of a x^2 + b x + c in ascending order (the stable formula); returns how many.
 inline int quadratic_roots(double a, double b, double c, double out[2]) {
   if (a == 0) {

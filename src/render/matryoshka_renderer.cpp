@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "render/renderers.h"
 
@@ -59,25 +60,31 @@ Hull project_unit_cube(const Camera& camera) {
   return hull;
 }
 
-struct ProjectedCell {
-  uint32_t visit;       // index into the traversal order
-  int32_t i0, i1, j0, j1;  // covered pixel range (inclusive)
-  double a, b;          // screen position of the cell's lowest corner
-};
-
 }  // namespace
 
+void reset_image(Image& image, uint32_t width, uint32_t height) {
+  if (image.width != width || image.height != height) {
+    image = Image(width, height);
+    return;
+  }
+  std::fill(image.rgba.begin(), image.rgba.end(), 0.0f);
+  std::fill(image.depth.begin(), image.depth.end(), std::numeric_limits<float>::infinity());
+}
+
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
-                             const Scene& scene, Image& image, FrameStats& stats) {
-  image = Image(camera.width, camera.height);
-  std::vector<CellVisit> order;
+                             const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace) {
+  reset_image(image, camera.width, camera.height);
+  std::vector<CellVisit>& order = workspace.order;
+  order.clear();
   layers.traverse(camera.dir, [&](std::span<const CellVisit> batch) { order.insert(order.end(), batch.begin(), batch.end()); });
   const Hull hull = project_unit_cube(camera);
   const Vec3 zero{0, 0, 0};
   const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
   const Vec3 sx = camera.screen_x, sy = camera.screen_y;
   const uint32_t tiles_x = (camera.width + kTile - 1) / kTile, tiles_y = (camera.height + kTile - 1) / kTile;
-  std::vector<std::vector<ProjectedCell>> tiles(uint64_t(tiles_x) * tiles_y);
+  std::vector<std::vector<ProjectedCell>>& tiles = workspace.tiles;
+  tiles.resize(uint64_t(tiles_x) * tiles_y);
+  for (auto& t : tiles) t.clear();
   FrameStats total;
   const double eps = 1e-9;
   for (uint32_t v = 0; v < order.size(); ++v) {

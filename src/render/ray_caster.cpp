@@ -96,7 +96,7 @@ bool ray_box(Vec3 o, Vec3 d, const double lo[3], const double hi[3], double& t0,
 
 void render_raycast_frame(const Volume& volume, const MacrocellGrid* macrocells, const Camera& camera,
                           const Scene& scene, Image& image, FrameStats& stats) {
-  image = Image(camera.width, camera.height);
+  reset_image(image, camera.width, camera.height);
   const Dims cells = volume.cell_dims();
   if (cells[0] == 0 || cells[1] == 0 || cells[2] == 0) {
     stats = {};

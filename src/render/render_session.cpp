@@ -65,16 +65,22 @@ void RenderSession::prepare() {
 }
 
 FrameResult RenderSession::render(const CameraSpec& spec) {
-  prepare();
   FrameResult r;
+  render(spec, r);
+  return r;
+}
+
+void RenderSession::render(const CameraSpec& spec, FrameResult& r) {
+  prepare();
   r.azimuth = spec.azimuth;
   r.elevation = spec.elevation;
   r.camera = make_camera(spec, volume_->dims(), volume_->header().spacing);
   const double start = now_seconds();
-  if (scene_.renderer == RendererKind::matryoshka) render_matryoshka_frame(*volume_, *layers_, r.camera, scene_, r.image, r.stats);
-  else render_raycast_frame(*volume_, macrocells_.get(), r.camera, scene_, r.image, r.stats);
+  if (scene_.renderer == RendererKind::matryoshka)
+    render_matryoshka_frame(*volume_, *layers_, r.camera, scene_, r.image, r.stats, workspace_);
+  else
+    render_raycast_frame(*volume_, macrocells_.get(), r.camera, scene_, r.image, r.stats);
   r.seconds = now_seconds() - start;
-  return r;
 }
 
 namespace {
@@ -103,8 +109,9 @@ nlohmann::json run_render_job(const RenderJob& job) {
   nlohmann::json frames = nlohmann::json::array();
   std::vector<double> seconds;
   nlohmann::json camera_json;
+  FrameResult f;
   for (size_t k = 0; k < views.size(); ++k) {
-    FrameResult f = session.render(views[k]);
+    session.render(views[k], f);
     seconds.push_back(f.seconds);
     frames.push_back({{"azimuth", f.azimuth}, {"elevation", f.elevation}, {"seconds", f.seconds},
                       {"cells_visited", f.stats.cells_visited}, {"cells_culled", f.stats.cells_culled},

@@ -35,6 +35,8 @@ class RenderSession {
   // Queries each surface's isovalue and fills the layers (Matryoshka) or the macrocells (raycast).
   void prepare();
   FrameResult render(const CameraSpec& camera);
+  // Renders into `result`, reusing its image memory (for orbits and benchmarks).
+  void render(const CameraSpec& camera, FrameResult& result);
 
   std::vector<uint64_t> active_cells() const { return active_cells_; }
   double query_seconds() const { return query_seconds_; }
@@ -48,6 +50,7 @@ class RenderSession {
   std::unique_ptr<IntervalTree> tree_;
   std::unique_ptr<MatryoshkaLayers> layers_;
   std::unique_ptr<MacrocellGrid> macrocells_;
+  MatryoshkaWorkspace workspace_;
   std::vector<uint64_t> active_cells_;
   double query_seconds_ = 0, layer_seconds_ = 0;
   std::vector<std::string> warnings_;

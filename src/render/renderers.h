@@ -15,8 +15,20 @@ namespace matryoshka {
 
 // Matryoshka: the layers' front-to-back cell order, each cell projected (one hull per frame),
 // culled against the opacity buffer, rasterised and intersected.
+struct ProjectedCell {
+  uint32_t visit;          // index into the traversal order
+  int32_t i0, i1, j0, j1;  // covered pixel range (inclusive)
+  double a, b;             // screen position of the cell's lowest corner
+};
+// Buffers a session keeps between frames so a frame allocates nothing.
+struct MatryoshkaWorkspace {
+  std::vector<CellVisit> order;
+  std::vector<std::vector<ProjectedCell>> tiles;
+};
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
-                             const Scene& scene, Image& image, FrameStats& stats);
+                             const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace);
+// Clears `image` to the camera's size, reusing its memory.
+void reset_image(Image& image, uint32_t width, uint32_t height);
 
 // Min and max of the voxels of each block of `size`^3 cells: the empty-space skipping structure
 // of the classic ray caster (Parker et al.). Built by reading the whole volume once.
