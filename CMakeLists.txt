@@ -91,11 +91,18 @@ if(MATRYOSHKA_BUILD_TESTS)
   file(GLOB test_sources CONFIGURE_DEPENDS tests/*.cpp tests/cli/*.cpp)
   # Developers working on one area may build a subset: -DMATRYOSHKA_TEST_FILTER="interval_tree|render".
   set(MATRYOSHKA_TEST_FILTER "" CACHE STRING "Regex of test files to build (empty = all)")
+  if(NOT MATRYOSHKA_WITH_OPENVDB)
+    list(FILTER test_sources EXCLUDE REGEX "tests/openvdb_.*\\.cpp$")
+  endif()
+  if(NOT MATRYOSHKA_WITH_HDF5)
+    list(FILTER test_sources EXCLUDE REGEX "tests/hdf5_.*\\.cpp$")
+  endif()
   if(MATRYOSHKA_TEST_FILTER)
     list(FILTER test_sources INCLUDE REGEX "(test_support|${MATRYOSHKA_TEST_FILTER})")
   endif()
   add_executable(matryoshka_tests ${test_sources})
   target_link_libraries(matryoshka_tests PRIVATE matryoshka_lib GTest::gtest GTest::gtest_main)
+  target_include_directories(matryoshka_tests PRIVATE tests)
   target_compile_definitions(matryoshka_tests PRIVATE
     MATRYOSHKA_SHARED_DATA="${CMAKE_SOURCE_DIR}/../shared/data"
     MATRYOSHKA_CLI="$<TARGET_FILE:matryoshka>")

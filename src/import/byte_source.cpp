@@ -81,12 +81,14 @@ class GzipSource : public ByteSource {
       p += produced;
       size -= produced;
       produced_ += produced;
+      stream_ended_ = status == Z_STREAM_END;
       if (status == Z_STREAM_END && size > 0) {
         // Concatenated gzip members are legal; start the next one if input remains.
         if (stream_.avail_in == 0 && (input_ended_ || std::feof(file_)))
           fail(path_, "gzip data ended after " + std::to_string(produced_) + " bytes, " +
                           std::to_string(size) + " bytes short of what the header describes");
         inflateReset(&stream_);
+        stream_ended_ = false;
       } else if (status != Z_OK && status != Z_STREAM_END && status != Z_BUF_ERROR) {
         fail(path_, std::string("gzip data corrupted: ") + (stream_.msg ? stream_.msg : "inflate error"));
       } else if (status == Z_BUF_ERROR && input_ended_ && stream_.avail_in == 0 && produced == 0) {
@@ -95,11 +97,37 @@ class GzipSource : public ByteSource {
     }
   }
 
+  void finish() override {
+    // Inflate to the end of the member so zlib checks the trailer; any further output means the
+    // stream holds more voxels than the header describes.
+    uint8_t scratch[4096];
+    while (!stream_ended_) {
+      if (stream_.avail_in == 0 && !input_ended_) {
+        const size_t n = std::fread(in_.data(), 1, in_.size(), file_);
+        if (n == 0) input_ended_ = true;
+        stream_.next_in = in_.data();
+        stream_.avail_in = static_cast<uInt>(n);
+      }
+      stream_.next_out = scratch;
+      stream_.avail_out = sizeof scratch;
+      const int status = inflate(&stream_, Z_NO_FLUSH);
+      if (stream_.avail_out != sizeof scratch)
+        fail(path_, "gzip data is longer than the " + std::to_string(produced_) + " bytes the header describes");
+      if (status == Z_STREAM_END) stream_ended_ = true;
+      else if (status == Z_BUF_ERROR && input_ended_ && stream_.avail_in == 0)
+        fail(path_, "gzip data truncated: the stream ends without its end marker and CRC after " +
+                        std::to_string(produced_) + " bytes");
+      else if (status != Z_OK && status != Z_BUF_ERROR)
+        fail(path_, std::string("gzip data corrupted: ") + (stream_.msg ? stream_.msg : "inflate error"));
+    }
+  }
+
  private:
   FILE* file_ = nullptr;
   z_stream stream_;
   std::vector<uint8_t> in_;
   bool input_ended_ = false;
+  bool stream_ended_ = false;
   uint64_t produced_ = 0;
 };
 

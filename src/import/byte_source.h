@@ -13,6 +13,9 @@ class ByteSource {
   // Reads exactly `size` bytes or throws an Error that says how many bytes the input was short.
   virtual void read_exactly(void* out, uint64_t size) = 0;
   virtual void skip(uint64_t size);
+  // Called after the last read: checks that the input is intact to its end (gzip: the stream end
+  // and its CRC-32 trailer, which read_exactly never reaches when it stops at the last voxel).
+  virtual void finish() {}
   const std::string& path() const { return path_; }
 
  protected:

@@ -2,6 +2,7 @@
 #include "import/raw_import.h"
 
 #include <algorithm>
+#include <filesystem>
 #include <vector>
 
 #include "core/error.h"
@@ -30,6 +31,7 @@ void import_raw_stream(ByteSource& source, VoxelType input_type, bool big_endian
     writer.write_slices(slice.data(), 1);
     progress.advance();
   }
+  source.finish();
   writer.finish();
 }
 
@@ -47,6 +49,14 @@ void import_raw(const std::string& input, const std::string& output, const Impor
   const uint64_t needed = checked_multiply(
       checked_multiply(checked_multiply(d.dims[0], d.dims[1], "voxels"), d.dims[2], "voxels"),
       voxel_size(d.type), "bytes");
+  // Headerless data carry no size of their own: a file longer than --dims/--type/--skip describe is
+  // as surely a mistake as a shorter one (open_file_source refuses the shorter).
+  std::error_code ec;
+  const uint64_t file_bytes = std::filesystem::file_size(input, ec);
+  if (!ec && file_bytes > options.skip_bytes && file_bytes - options.skip_bytes > needed)
+    fail(input, "file has " + std::to_string(file_bytes) + " bytes; --dims and --type describe " +
+                    std::to_string(needed) + " bytes of voxels after byte " + std::to_string(options.skip_bytes) +
+                    " (wrong dims, type or skip?)");
   auto source = open_file_source(input, options.skip_bytes, needed);
   import_raw_stream(*source, d.type, options.big_endian, output, d);
 }

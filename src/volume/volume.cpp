@@ -47,7 +47,7 @@ Volume::Volume(const std::string& path, const VolumeOpenOptions& options) : file
     if (!(e.value_min <= e.value_max))
       fail_format(path, "brick[" + std::to_string(i) + "].value_min", at + 16, "min <= max", "min > max or NaN");
     for (int k = 40; k < 48; ++k)
-      if (table_[i * kBrickEntrySize + k] != 0)
+      if (header_.version_minor <= kVolumeVersionMinor && table_[i * kBrickEntrySize + k] != 0)
         fail_format(path, "brick[" + std::to_string(i) + "].reserved", at + k, "0", "non-zero");
   }
   verified_ = std::make_unique<std::atomic<uint8_t>[]>(header_.brick_count);

@@ -4,6 +4,7 @@
 #include <array>
 #include <atomic>
 #include <cstdint>
+#include <cstring>
 #include <memory>
 #include <string>
 #include <vector>
@@ -63,6 +64,16 @@ class Volume {
   void advise_sequential() const { file_.advise_sequential(); }
   void advise_random() const { file_.advise_random(); }
   void prefetch_brick(uint64_t index) const;
+  // Where a raw brick's voxels are in the map (nullptr for compressed bricks), for prefetch
+  // hints only: nothing read through it is verified.
+  const uint8_t* raw_brick_address(uint64_t index) const {
+    const uint8_t* e = table_ + index * kBrickEntrySize;
+    uint64_t offset;
+    uint32_t encoding;
+    std::memcpy(&offset, e, 8);
+    std::memcpy(&encoding, e + 32, 4);
+    return encoding == uint32_t(BrickEncoding::raw) ? file_.data() + offset : nullptr;
+  }
   const MappedFile& file() const { return file_; }
 
  private:

@@ -12,6 +12,8 @@
 namespace matryoshka {
 
 BrickGrid::BrickGrid(const Dims& volume_dims, uint32_t brick_edge) : dims(volume_dims), edge(brick_edge) {
+  shift = 0;
+  while ((1u << shift) < edge) ++shift;
   for (int a = 0; a < 3; ++a) {
     const uint64_t cells = dims[a] > 0 ? dims[a] - 1 : 0;
     counts[a] = cells == 0 ? 1 : (cells + edge - 1) / edge;
@@ -132,7 +134,11 @@ VolumeHeader decode_volume_header(const uint8_t* p, uint64_t available, const st
       fail_format(file, std::string("origin[") + char('0' + a) + "]", kOffOrigin + 8 * a,
                   "a finite number", num(h.origin[a]));
   }
-  checked_multiply(checked_multiply(h.dims[0], h.dims[1], "voxel count"), h.dims[2], "voxel count");
+  uint64_t voxel_count = 0;
+  if (__builtin_mul_overflow(h.dims[0], h.dims[1], &voxel_count) ||
+      __builtin_mul_overflow(voxel_count, h.dims[2], &voxel_count))
+    fail_format(file, "dims", kOffDims, "dims whose product (the voxel count) fits in 64 bits",
+                std::to_string(h.dims[0]) + " x " + std::to_string(h.dims[1]) + " x " + std::to_string(h.dims[2]));
   h.value_min = load_le<double>(p + kOffMin);
   h.value_max = load_le<double>(p + kOffMax);
   h.value_mean = load_le<double>(p + kOffMean);
@@ -157,12 +163,18 @@ VolumeHeader decode_volume_header(const uint8_t* p, uint64_t available, const st
     fail_format(file, "quantization", kOffQuantScale, "finite scale != 0 and finite offset",
                 num(h.quantization_scale) + " / " + num(h.quantization_offset));
   h.file_size = load_le<uint64_t>(p + kOffFileSize);
-  for (uint32_t i = kOffReserved; i < kOffHeaderCrc; ++i)
-    if (p[i] != 0) fail_format(file, "reserved", i, "0", std::to_string(p[i]));
+  // Reserved bytes must be zero in the versions this reader knows; a newer minor version may
+  // have put fields there, which this reader ignores (they are still covered by header_crc).
+  if (h.version_minor <= kVolumeVersionMinor)
+    for (uint32_t i = kOffReserved; i < kOffHeaderCrc; ++i)
+      if (p[i] != 0) fail_format(file, "reserved", i, "0", std::to_string(p[i]));
   if (h.file_size != available)
     fail_format(file, "file_size", kOffFileSize, std::to_string(h.file_size) + " bytes on disk",
                 std::to_string(available) + " (file truncated or extended)");
-  const uint64_t expected_table = checked_multiply(h.brick_count, kBrickEntrySize, "brick table size");
+  uint64_t expected_table = 0;
+  if (__builtin_mul_overflow(h.brick_count, uint64_t(kBrickEntrySize), &expected_table))
+    fail_format(file, "brick_count", kOffBrickCount, "a brick table (48 bytes per brick) whose size fits in 64 bits",
+                std::to_string(h.brick_count));
   if (h.brick_table_bytes != expected_table)
     fail_format(file, "brick_table_bytes", kOffTableBytes, std::to_string(expected_table),
                 std::to_string(h.brick_table_bytes));

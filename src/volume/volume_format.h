@@ -59,6 +59,7 @@ struct BrickEntry {
 struct BrickGrid {
   Dims dims{1, 1, 1};
   uint32_t edge = kDefaultBrickEdge;
+  uint32_t shift = 5;  // log2(edge): brick edges are powers of two, so lookups shift, never divide
   Dims counts{1, 1, 1};
 
   BrickGrid() = default;
@@ -74,7 +75,7 @@ struct BrickGrid {
   uint64_t brick_voxels(uint64_t index) const;
   // The brick a voxel or cell coordinate is read from along one axis.
   uint64_t brick_of(int axis, uint64_t coordinate) const {
-    const uint64_t b = coordinate / edge;
+    const uint64_t b = coordinate >> shift;
     return b < counts[axis] ? b : counts[axis] - 1;
   }
 };

@@ -32,7 +32,10 @@ void validate_description(const VolumeDescription& d, const std::string& path) {
       fail(path, "spacing must be finite and positive");
     if (!std::isfinite(d.origin[a])) fail(path, "origin must be finite");
   }
-  checked_multiply(checked_multiply(d.dims[0], d.dims[1], "voxel count"), d.dims[2], "voxel count");
+  uint64_t voxels = 0;
+  if (__builtin_mul_overflow(d.dims[0], d.dims[1], &voxels) || __builtin_mul_overflow(voxels, d.dims[2], &voxels))
+    fail(path, "dimensions " + std::to_string(d.dims[0]) + " x " + std::to_string(d.dims[1]) + " x " +
+                   std::to_string(d.dims[2]) + " have more voxels than fit in 64 bits");
   if (d.brick_edge < kMinBrickEdge || d.brick_edge > kMaxBrickEdge || (d.brick_edge & (d.brick_edge - 1)))
     fail(path, "brick edge " + std::to_string(d.brick_edge) + " is not a power of two in [2, 256]");
   if (d.zstd_level < 1 || d.zstd_level > ZSTD_maxCLevel())
