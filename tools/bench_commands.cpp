@@ -1,8 +1,54 @@
-// bench subcommands.
+// bench trees, bench render.
+#include <cstdio>
+
+#include "bench/render_bench.h"
+#include "bench/tree_bench.h"
 #include "commands.h"
+#include "core/error.h"
+#include "render/scene.h"
 
 namespace matryoshka {
 
-void register_bench_commands(CLI::App& app, CommandSet& commands) {}
+void register_bench_commands(CLI::App& app, CommandSet& commands) {
+  auto* bench = app.add_subcommand("bench", "Benchmarks: print a table, write JSON; baselines measured in the same run");
+  bench->require_subcommand(1);
+  {
+    auto* sub = bench->add_subcommand("trees", "The paper's Table 1: tree sizes, build and all-isovalue query times");
+    auto o = std::make_shared<TreeBenchOptions>();
+    auto json = std::make_shared<std::string>();
+    sub->add_option("volumes", o->volumes, "Volume files (or importable files: .nhdr, .dat, ...)")->required();
+    sub->add_option("--json", *json, "Write the JSON report here");
+    sub->add_option("--repeats", o->repeats, "Runs per measurement (median kept)")->capture_default_str();
+    sub->add_option("--build-threads", o->build_threads, "Threads for tree builds (0 = all)");
+    sub->add_option("--scratch", o->scratch_directory, "Directory for trees and imports")->capture_default_str();
+    commands.add(sub, [o, json] {
+      const nlohmann::json report = run_tree_bench(*o);
+      if (!json->empty()) write_json_file(*json, report);
+      return 0;
+    });
+  }
+  {
+    auto* sub = bench->add_subcommand("render", "The paper's Tables 2 and 3, with the ray-casting baseline on the same frames");
+    auto o = std::make_shared<RenderBenchOptions>();
+    auto json = std::make_shared<std::string>();
+    auto multi = std::make_shared<std::vector<std::string>>();
+    sub->add_option("volume", o->volume, "Volume file (or importable file)")->required();
+    sub->add_option("--tree", o->tree, "Tree file (default VOLUME.tree, built when missing)");
+    sub->add_option("--iso", o->isovalues, "Opaque isovalue for Table 2 (repeatable)")->required();
+    sub->add_option("--multi", *multi, "Surface ISO:r,g,b,a for Table 3 (repeatable)");
+    sub->add_option("--size", o->size, "Image side")->capture_default_str();
+    sub->add_option("--views", o->views, "Generic view directions")->capture_default_str();
+    sub->add_option("--repeats", o->repeats, "Frames per view (median kept)")->capture_default_str();
+    sub->add_option("--threads", o->threads, "Worker threads (0 = all cores)");
+    sub->add_flag("!--no-baseline", o->baseline, "Skip the ray-casting baseline");
+    sub->add_option("--json", *json, "Write the JSON report here");
+    commands.add(sub, [o, json, multi] {
+      for (const auto& m : *multi) o->multi.push_back(parse_surface(m));
+      const nlohmann::json report = run_render_bench(*o);
+      if (!json->empty()) write_json_file(*json, report);
+      return 0;
+    });
+  }
+}
 
 }  // namespace matryoshka

@@ -99,30 +99,36 @@ void bounds(double q, T& low_bound, T& high_bound, bool& possible) {
   }
 }
 
+// Scans rows of `row` cells; emit(row_index, x) for each active cell.
 template <typename T, typename Emit>
-uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, double q, Emit&& emit) {
+uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, uint64_t row, double q, Emit&& emit) {
   T lo, hi;
   bool possible;
   bounds<T>(q, lo, hi, possible);
   uint64_t count = 0;
-  if (!possible) {
-    for (uint64_t i = 0; i < n; ++i)
-      if (double(mn[i]) <= q && q <= double(mx[i])) ++count, emit(i);
-    return count;
-  }
-  uint64_t i = 0;
-  for (; i + 64 <= n; i += 64) {
-    uint64_t mask = 0;
-    for (int k = 0; k < 64; ++k) mask |= uint64_t((mn[i + k] <= lo) & (mx[i + k] >= hi)) << k;
-    while (mask) {
-      const int k = std::countr_zero(mask);
-      mask &= mask - 1;
-      ++count;
-      emit(i + uint64_t(k));
+  const uint64_t rows = row ? n / row : 0;
+  for (uint64_t r = 0; r < rows; ++r) {
+    const T* a = mn + r * row;
+    const T* b = mx + r * row;
+    uint64_t x = 0;
+    if (possible) {
+      for (; x + 64 <= row; x += 64) {
+        uint64_t mask = 0;
+        for (int k = 0; k < 64; ++k) mask |= uint64_t((a[x + k] <= lo) & (b[x + k] >= hi)) << k;
+        while (mask) {
+          const int k = std::countr_zero(mask);
+          mask &= mask - 1;
+          ++count;
+          emit(r, x + uint64_t(k));
+        }
+      }
+      for (; x < row; ++x)
+        if (a[x] <= lo && b[x] >= hi) ++count, emit(r, x);
+    } else {
+      for (; x < row; ++x)
+        if (double(a[x]) <= q && q <= double(b[x])) ++count, emit(r, x);
     }
   }
-  for (; i < n; ++i)
-    if (mn[i] <= lo && mx[i] >= hi) ++count, emit(i);
   return count;
 }
 
@@ -132,10 +138,16 @@ uint64_t CellRangeTable::scan(double q, const ActiveCellSink& sink) const {
   const uint64_t n = cells_[0] * cells_[1] * cells_[2];
   std::vector<ActiveCell> batch;
   batch.reserve(4096);
-  const uint64_t cx = cells_[0], cxy = cells_[0] * cells_[1];
-  auto emit = [&](uint64_t i) {
-    const uint64_t z = i / cxy, rest = i - z * cxy, y = rest / cx, x = rest - y * cx;
-    batch.push_back({uint32_t(x), uint32_t(y), uint32_t(z)});
+  // Row r of the table is (y, z) = (r % cells_y, r / cells_y); track it incrementally.
+  uint64_t last_row = ~0ull;
+  uint32_t row_y = 0, row_z = 0;
+  auto emit = [&](uint64_t r, uint64_t x) {
+    if (r != last_row) {
+      last_row = r;
+      row_y = uint32_t(r % cells_[1]);
+      row_z = uint32_t(r / cells_[1]);
+    }
+    batch.push_back({uint32_t(x), row_y, row_z});
     if (batch.size() == 4096) {
       sink(std::span<const ActiveCell>(batch.data(), batch.size()));
       batch.clear();
@@ -144,7 +156,7 @@ uint64_t CellRangeTable::scan(double q, const ActiveCellSink& sink) const {
   const uint64_t total = dispatch_voxel_type(type_, [&](auto tag) {
     using T = decltype(tag);
     return scan_typed<T>(reinterpret_cast<const T*>(minimum_.data()), reinterpret_cast<const T*>(maximum_.data()), n,
-                         q, emit);
+                         cells_[0], q, emit);
   });
   if (!batch.empty()) sink(std::span<const ActiveCell>(batch.data(), batch.size()));
   return total;
@@ -155,7 +167,7 @@ uint64_t CellRangeTable::count(double q) const {
   return dispatch_voxel_type(type_, [&](auto tag) {
     using T = decltype(tag);
     return scan_typed<T>(reinterpret_cast<const T*>(minimum_.data()), reinterpret_cast<const T*>(maximum_.data()), n,
-                         q, [](uint64_t) {});
+                         cells_[0], q, [](uint64_t, uint64_t) {});
   });
 }
 

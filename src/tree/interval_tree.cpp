@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <vector>
 
 #include "core/byte_order.h"
@@ -139,6 +140,43 @@ void IntervalTree::verify_all() const {
   for (int s = kFirstChunkedSection; s < kSectionCount; ++s) ensure_verified(s, 0, header_.sections[s].bytes);
 }
 
+// The closed-convention test in the voxel type: for integers q becomes floor(q) and ceil(q), so the
+// inner loops compare integers and never convert.
+template <typename T>
+struct IsoTest {
+  T low, high;  // active: min <= low && max >= high
+  bool never = false;
+  explicit IsoTest(double q) {
+    if constexpr (std::is_integral_v<T>) {
+      const double f = std::floor(q), c = std::ceil(q);
+      if (f < double(std::numeric_limits<T>::lowest()) || c > double(std::numeric_limits<T>::max())) {
+        never = true;
+        low = high = T(0);
+      } else {
+        low = T(f);
+        high = T(c);
+      }
+    } else {
+      low = high = T(q);
+      if (double(low) != q) exact_value = false, value = q;
+    }
+  }
+  bool active(T mn, T mx) const {
+    if constexpr (std::is_integral_v<T>) return !never && mn <= low && mx >= high;
+    else return exact_value ? (mn <= low && mx >= high) : (double(mn) <= value && value <= double(mx));
+  }
+  bool min_above(T mn) const {  // min > q
+    if constexpr (std::is_integral_v<T>) return never || mn > low;
+    else return exact_value ? mn > low : double(mn) > value;
+  }
+  bool max_below(T mx) const {  // max < q
+    if constexpr (std::is_integral_v<T>) return never || mx < high;
+    else return exact_value ? mx < high : double(mx) < value;
+  }
+  bool exact_value = true;
+  double value = 0;
+};
+
 // One query's state: the tree, the volume, the isovalue, the output batch.
 class TreeQuery {
  public:
@@ -149,7 +187,6 @@ class TreeQuery {
     ref_mask_ = header_.ref_bytes >= 8 ? ~0ull : ((1ull << (8 * header_.ref_bytes)) - 1);
     cells_ = volume.cell_dims();
     edge_ = volume.grid().edge;
-    batch_.reserve(kBatch);
     const uint8_t* base = tree.file_.data();
     refs_[0] = base + header_.sections[kSectionLowRefs].offset;
     refs_[1] = base + header_.sections[kSectionHighRefs].offset;
@@ -163,14 +200,14 @@ class TreeQuery {
  private:
   static constexpr size_t kBatch = 4096;
   void emit(uint32_t x, uint32_t y, uint32_t z) {
-    batch_.push_back({x, y, z});
-    if (batch_.size() == kBatch) flush();
+    batch_[batch_size_++] = {x, y, z};
+    if (batch_size_ == kBatch) flush();
   }
   void flush() {
-    if (!batch_.empty()) {
-      stats_.active_cells += batch_.size();
-      sink_(std::span<const ActiveCell>(batch_.data(), batch_.size()));
-      batch_.clear();
+    if (batch_size_) {
+      stats_.active_cells += batch_size_;
+      sink_(std::span<const ActiveCell>(batch_.data(), batch_size_));
+      batch_size_ = 0;
     }
   }
   uint64_t ref(int list, uint64_t index) const {
@@ -205,7 +242,8 @@ class TreeQuery {
   uint32_t edge_;
   const uint8_t* refs_[2];
   const uint8_t* orders_[2];
-  std::vector<ActiveCell> batch_;
+  std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch);
+  size_t batch_size_ = 0;
   QueryStats stats_;
 };
 
@@ -215,7 +253,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   const int array = list == 1 ? 1 : 0;
   tree_.ensure_verified(kSectionLowRefs + array, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
   stats_.entries += end - begin;
-  const double q = q_;
+  const IsoTest<T> iso(q_);
   const BrickGrid& grid = accessor_.volume().grid();
   if (header_.variant == TreeVariant::normal) {
     for (uint64_t i = begin; i < end; ++i) {
@@ -227,7 +265,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
         const BrickView& b = accessor_.brick_of_cell(x, y, z);
         const CellRange<T> r = BrickCells<T>(b).cell(x - b.origin[0], y - b.origin[1], z - b.origin[2]);
         ++stats_.cells_tested;
-        if (!(double(r.min) <= q && q <= double(r.max))) continue;
+        if (!iso.active(r.min, r.max)) continue;
       }
       emit(uint32_t(x), uint32_t(y), uint32_t(z));
     }
@@ -235,7 +273,30 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   }
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
   if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
+  // Entries are sorted by value, not position, so each group is a likely cache miss: ask for the
+  // voxels of a group a few entries ahead while this one is tested.
+  constexpr uint64_t kAhead = 12;
+  const Volume& volume = accessor_.volume();
+  const uint64_t vs = sizeof(T);
+  auto prefetch = [&](uint64_t k) {
+    uint64_t gx, gy, gz;
+    unpack(ref(array, k), gx, gy, gz);
+    const uint64_t px = 2 * gx, py = 2 * gy, pz = 2 * gz;
+    if (px >= cells_[0] || py >= cells_[1] || pz >= cells_[2]) return;
+    const uint64_t bx = grid.brick_of(0, px), by = grid.brick_of(1, py), bz = grid.brick_of(2, pz);
+    const uint8_t* base = volume.raw_brick_address(grid.index(bx, by, bz));
+    if (!base) return;
+    const auto e = grid.extent(bx, by, bz);
+    const uint64_t row = e[0], slice = uint64_t(e[0]) * e[1];
+    const uint8_t* p = base + ((pz - bz * grid.edge) * slice + (py - by * grid.edge) * row + (px - bx * grid.edge)) * vs;
+    for (int k2 = 0; k2 < 3; ++k2) {
+      __builtin_prefetch(p + k2 * slice * vs);
+      __builtin_prefetch(p + (k2 * slice + 2 * row) * vs);
+    }
+  };
+  for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
+    if (i + kAhead < end) prefetch(i + kAhead);
     uint64_t gx, gy, gz;
     unpack(ref(array, i), gx, gy, gz);
     const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
@@ -254,11 +315,11 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
         const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
         ++stats_.cells_tested;
         if (list == 0) {
-          if (double(r.min) > q) break;  // the rest start higher still
-          if (double(r.max) >= q) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+          if (iso.min_above(r.min)) break;  // the rest start higher still
+          if (!iso.max_below(r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
         } else {
-          if (double(r.max) < q) break;  // the rest end lower still
-          if (double(r.min) <= q) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+          if (iso.max_below(r.max)) break;  // the rest end lower still
+          if (!iso.min_above(r.min)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
         }
       }
     } else {
@@ -267,7 +328,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
         if ((dx && !has[0]) || (dy && !has[1]) || (dz && !has[2])) continue;
         const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
         ++stats_.cells_tested;
-        if (double(r.min) <= q && q <= double(r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+        if (iso.active(r.min, r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
       }
     }
   }

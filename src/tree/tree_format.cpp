@@ -154,10 +154,13 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   h.file_size = load_le<uint64_t>(p + kOffFileSize);
   if (h.file_size != available)
     fail_format(file, "file_size", kOffFileSize, str(h.file_size) + " bytes on disk", str(available) + " (file truncated or extended)");
-  for (uint32_t i = kOffReserved0; i < kOffSections; ++i)
-    if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
-  for (uint32_t i = kOffReserved; i < kOffHeaderCrc; ++i)
-    if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
+  // Reserved space must be zero in files of this minor version; later minors may use it.
+  if (h.version_minor <= kTreeVersionMinor) {
+    for (uint32_t i = kOffReserved0; i < kOffSections; ++i)
+      if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
+    for (uint32_t i = kOffReserved; i < kOffHeaderCrc; ++i)
+      if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
+  }
   // Every section must lie inside the file and have the size the counts imply.
   const bool ordered = h.variant == TreeVariant::ordered;
   const uint64_t refs = h.record_count * h.ref_bytes + kSectionPadding;

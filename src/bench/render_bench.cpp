@@ -1,0 +1,140 @@
+#include "bench/render_bench.h"
+
+#include <cstdio>
+#include <filesystem>
+
+#include "bench/bench_util.h"
+#include "core/error.h"
+#include "core/parallel.h"
+#include "core/resource_usage.h"
+#include "render/render_session.h"
+#include "tree/tree_build.h"
+
+namespace matryoshka {
+
+std::vector<CameraSpec> generic_views(uint32_t count, uint32_t size) {
+  std::vector<CameraSpec> views;
+  for (uint32_t k = 0; k < count; ++k) {
+    CameraSpec c;
+    c.azimuth = 23 + 360.0 * k / count;  // never a multiple of 45
+    c.elevation = (k % 2 ? -1 : 1) * (17 + 11 * (k % 3));
+    c.width = c.height = size;
+    views.push_back(c);
+  }
+  return views;
+}
+
+namespace {
+
+struct Timing {
+  double seconds_per_frame = 0;
+  FrameStats stats;
+  std::vector<double> per_view;
+};
+
+Timing time_frames(RenderSession& session, const std::vector<CameraSpec>& views, int repeats) {
+  Timing t;
+  FrameResult frame;
+  session.render(views[0], frame);  // first touch of the data, not timed
+  double sum = 0;
+  for (const CameraSpec& v : views) {
+    std::vector<double> runs;
+    for (int r = 0; r < repeats; ++r) {
+      session.render(v, frame);
+      runs.push_back(frame.seconds);
+    }
+    t.per_view.push_back(median_of(runs));
+    sum += t.per_view.back();
+    t.stats.add(frame.stats);
+  }
+  t.seconds_per_frame = sum / double(views.size());
+  return t;
+}
+
+}  // namespace
+
+nlohmann::json run_render_bench(const RenderBenchOptions& o) {
+  ThreadLimit limit(o.threads);
+  const std::string volume_path = ensure_volume_file(o.volume, o.scratch_directory);
+  std::string tree_path = o.tree.empty() ? default_tree_for_volume(volume_path) : o.tree;
+  if (!std::filesystem::exists(tree_path)) {
+    std::filesystem::create_directories(o.scratch_directory);
+    tree_path = (std::filesystem::path(o.scratch_directory) / (std::filesystem::path(volume_path).stem().string() + ".tree")).string();
+    Volume volume(volume_path);
+    build_tree(volume, tree_path, TreeBuildOptions{});
+  }
+  const std::vector<CameraSpec> views = generic_views(o.views, o.size);
+  nlohmann::json report = {{"benchmark", "render"}, {"machine", machine_facts()}, {"volume", o.volume},
+                           {"size", o.size}, {"views", o.views}, {"repeats", o.repeats},
+                           {"table2", nlohmann::json::array()}, {"table3", nullptr}};
+  Table t2({"isovalue", "active cells", "matryoshka ms/frame", "raycast ms/frame", "speedup", "isovalue change ms",
+            "cells visited", "culled", "pixels intersected"});
+  auto scene_for = [&](std::vector<Surface> surfaces, RendererKind kind) {
+    Scene s;
+    s.volume_path = volume_path;
+    s.tree_path = tree_path;
+    s.surfaces = std::move(surfaces);
+    s.renderer = kind;
+    s.camera = views[0];
+    return s;
+  };
+  for (double q : o.isovalues) {
+    const std::vector<Surface> surfaces = {Surface{q, {0.9f, 0.8f, 0.6f}, 1.0f}};
+    // Isovalue change: open, query, build layers, first frame.
+    const double change_start = now_seconds();
+    RenderSession session(scene_for(surfaces, RendererKind::matryoshka));
+    FrameResult first;
+    session.render(views[0], first);
+    const double change = now_seconds() - change_start;
+    const Timing m = time_frames(session, views, o.repeats);
+    nlohmann::json row = {{"isovalue", q}, {"active_cells", session.active_cells()[0]},
+                          {"seconds_per_frame", m.seconds_per_frame}, {"per_view_seconds", m.per_view},
+                          {"isovalue_change_seconds", change}, {"query_seconds", session.query_seconds()},
+                          {"layer_seconds", session.layer_seconds()}, {"layer_bytes", session.layer_bytes()},
+                          {"layer_bytes_per_active_cell", session.active_cells()[0] ? double(session.layer_bytes()) / double(session.active_cells()[0]) : 0.0},
+                          {"cells_visited", m.stats.cells_visited}, {"cells_culled", m.stats.cells_culled},
+                          {"pixels_intersected", m.stats.pixels_intersected}, {"hits", m.stats.hits}};
+    std::string baseline = "-", ratio = "-";
+    if (o.baseline) {
+      RenderSession raycast(scene_for(surfaces, RendererKind::raycast));
+      const Timing r = time_frames(raycast, views, o.repeats);
+      row["raycast_seconds_per_frame"] = r.seconds_per_frame;
+      row["speedup_vs_raycast"] = r.seconds_per_frame / m.seconds_per_frame;
+      baseline = format_number(1000 * r.seconds_per_frame, 2);
+      ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
+    }
+    report["table2"].push_back(row);
+    t2.add({format_number(q, 2), std::to_string(session.active_cells()[0]), format_number(1000 * m.seconds_per_frame, 2),
+            baseline, ratio, format_number(1000 * change, 1), std::to_string(m.stats.cells_visited / views.size()),
+            std::to_string(m.stats.cells_culled / views.size()), std::to_string(m.stats.pixels_intersected / views.size())});
+  }
+  std::printf("Table 2: opaque isosurfaces one at a time, %ux%u, mean over %u generic views (median of %d frames each)\n%s",
+              o.size, o.size, o.views, o.repeats, t2.str().c_str());
+  if (!o.multi.empty()) {
+    RenderSession session(scene_for(o.multi, RendererKind::matryoshka));
+    const Timing m = time_frames(session, views, o.repeats);
+    nlohmann::json surfaces = nlohmann::json::array();
+    std::string label;
+    for (const Surface& s : o.multi) {
+      surfaces.push_back({{"isovalue", s.isovalue}, {"opacity", s.opacity}});
+      label += (label.empty() ? "" : ", ") + format_number(s.isovalue, 1) + "/" + format_number(100 * s.opacity, 0) + "%";
+    }
+    nlohmann::json t3 = {{"surfaces", surfaces}, {"seconds_per_frame", m.seconds_per_frame}, {"active_cells", session.active_cells()}};
+    std::string baseline = "-", ratio = "-";
+    if (o.baseline) {
+      RenderSession raycast(scene_for(o.multi, RendererKind::raycast));
+      const Timing r = time_frames(raycast, views, o.repeats);
+      t3["raycast_seconds_per_frame"] = r.seconds_per_frame;
+      t3["speedup_vs_raycast"] = r.seconds_per_frame / m.seconds_per_frame;
+      baseline = format_number(1000 * r.seconds_per_frame, 2);
+      ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
+    }
+    report["table3"] = t3;
+    Table t({"isovalues / opacities", "matryoshka ms/frame", "raycast ms/frame", "speedup"});
+    t.add({label, format_number(1000 * m.seconds_per_frame, 2), baseline, ratio});
+    std::printf("\nTable 3: several surfaces with opacities in one frame\n%s", t.str().c_str());
+  }
+  return report;
+}
+
+}  // namespace matryoshka
