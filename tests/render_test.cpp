@@ -8,6 +8,7 @@
 #include "core/error.h"
 #include "core/parallel.h"
 #include "generate/procedural.h"
+#include "import/import.h"
 #include "render/render_session.h"
 #include "test_support.h"
 #include "tree/tree_build.h"
@@ -247,8 +248,17 @@ TEST(Render, BadScenesGiveClearErrors) {
 
 TEST(Render, AneurismMatchesReference) {
   MATRYOSHKA_REQUIRE_SHARED(nhdr, "aneurism/aneurism.nhdr");
-  (void)nhdr;
-  GTEST_SKIP() << "covered by the benchmark; the reference renderer is too slow at 256^3 for the unit suite";
+  ScratchDirectory dir;
+  import_volume(nhdr, dir.path("a.vol"), ImportOptions{});
+  Volume volume(dir.path("a.vol"));
+  build_tree(volume, dir.path("a.tree"), TreeBuildOptions{});
+  CameraSpec c;
+  c.azimuth = 30;
+  c.elevation = 25;
+  c.width = c.height = 128;
+  expect_matches_reference(dir.path("a.vol"), {Surface{56, {0.9f, 0.8f, 0.6f}, 1}}, c, "aneurism 56");
+  expect_matches_reference(dir.path("a.vol"), {Surface{56, {0.2f, 0.4f, 0.9f}, 0.3f}, Surface{120, {0.9f, 0.3f, 0.2f}, 1}}, c,
+                           "aneurism 56 + 120");
 }
 
 }  // namespace

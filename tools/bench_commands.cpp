@@ -1,6 +1,7 @@
 // bench trees, bench render.
 #include <cstdio>
 
+#include "bench/accuracy_bench.h"
 #include "bench/render_bench.h"
 #include "bench/tree_bench.h"
 #include "commands.h"
@@ -23,6 +24,24 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--scratch", o->scratch_directory, "Directory for trees and imports")->capture_default_str();
     commands.add(sub, [o, json] {
       const nlohmann::json report = run_tree_bench(*o);
+      if (!json->empty()) write_json_file(*json, report);
+      return 0;
+    });
+  }
+  {
+    auto* sub = bench->add_subcommand("accuracy", "Image error against run time for every intersection method");
+    auto o = std::make_shared<AccuracyBenchOptions>();
+    auto json = std::make_shared<std::string>();
+    sub->add_option("volumes", o->volumes, "Volume (or importable) files; analytic fields are always added");
+    sub->add_option("--iso", o->isovalues, "Isovalue per volume, in order (default: middle of the range)");
+    sub->add_option("--size", o->size, "Image side")->capture_default_str();
+    sub->add_option("--views", o->views, "Generic view directions")->capture_default_str();
+    sub->add_option("--repeats", o->repeats, "Frames per view (median kept)")->capture_default_str();
+    sub->add_option("--threads", o->threads, "Worker threads (0 = all cores)");
+    sub->add_option("--plot", o->plot, "Write a log-log plot of error against time (.svg)");
+    sub->add_option("--json", *json, "Write the JSON report here");
+    commands.add(sub, [o, json] {
+      const nlohmann::json report = run_accuracy_bench(*o);
       if (!json->empty()) write_json_file(*json, report);
       return 0;
     });

@@ -31,7 +31,8 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
   {
     auto* sub = app.add_subcommand("render", "Raytrace isosurfaces of a volume to a PNG");
     struct Args {
-      std::string volume, scene, tree, output = "render.png", depth, view, direction, up, renderer, background;
+      std::string volume, scene, tree, output = "render.png", depth, view, direction, up, renderer, background, method;
+      double march_step = 0;
       std::vector<std::string> isos;
       uint32_t size = 0, width = 0, height = 0, orbit = 0;
       double zoom = 0;
@@ -53,6 +54,8 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--renderer", args->renderer, "matryoshka | reference | raycast");
     sub->add_option("--background", args->background, "r,g,b,a in [0,1]");
     sub->add_flag("--no-shading", args->no_shading, "Flat colours; no gradients computed");
+    sub->add_option("--method", args->method, "Intersection: exact (default) | marmitt | neubauer | linear | march");
+    sub->add_option("--march-step", args->march_step, "Step of --method march, in cell widths (default 0.25)");
     sub->add_option("-o,--output", args->output, "PNG to write")->capture_default_str();
     sub->add_option("--depth", args->depth, "PFM of each pixel's first-hit ray parameter t");
     sub->add_option("--orbit", args->orbit, "Render N frames around the volume and report time per frame");
@@ -100,6 +103,9 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
         job.scene.background = {float(v[0]), float(v[1]), float(v[2]), float(v[3])};
       }
       if (args->no_shading) job.scene.shading.enabled = false;
+      if (!args->method.empty() && !parse_intersection_method(args->method, job.scene.method))
+        throw Error("--method takes exact, marmitt, neubauer, linear or march", 2);
+      if (args->march_step > 0) job.scene.march_step = args->march_step;
       job.orbit_frames = args->orbit;
       job.png_path = args->output;
       job.depth_path = args->depth;

@@ -11,6 +11,7 @@
 
 #include "render/camera.h"
 #include "render/cubic.h"
+#include "render/intersect.h"
 #include "render/scene.h"
 #include "volume/brick_accessor.h"
 
@@ -61,6 +62,8 @@ class CellShader {
     const auto& s = volume.header().spacing;
     inverse_spacing_ = {1 / s[0], 1 / s[1], 1 / s[2]};
     light_ = -camera.world_dir;
+    // The march step is given in cell widths; convert to ray-parameter units.
+    march_step_ = scene.march_step / std::max(1e-300, length(camera.dir));
   }
 
   // Reads the cell's corners; returns the surfaces of `candidates` whose isovalue the cell spans.
@@ -108,7 +111,8 @@ class CellShader {
       const int s = __builtin_ctz(m);
       const Cubic f = trilinear_.along(entry, camera_.dir, scene_.surfaces[s].isovalue);
       double roots[3];
-      const int r = cubic_roots_on_segment(f, length, roots);
+      const int r = scene_.method == IntersectionMethod::exact ? intersect_exact(f, length, roots)
+                                                               : intersect(scene_.method, f, length, march_step_, roots);
       for (int k = 0; k < r; ++k) hits[n++] = {roots[k], s};
     }
     if (n == 0) return;
@@ -217,6 +221,7 @@ class CellShader {
   uint32_t cell_[3] = {0, 0, 0};
   double corner_[8] = {};
   Trilinear trilinear_{};
+  double march_step_ = 0.25;
   Vec3 corner_gradient_[8];
   bool gradients_ready_ = false;
 };

@@ -136,6 +136,9 @@ Scene load_scene(const std::string& path) {
       if (l.contains("shininess")) s.shading.shininess = l["shininess"].get<double>();
       if (l.contains("enabled")) s.shading.enabled = l["enabled"].get<bool>();
     }
+    if (j.contains("method") && !parse_intersection_method(j["method"].get<std::string>(), s.method))
+      fail(path, "method must be exact, marmitt, neubauer, linear or march");
+    if (j.contains("march_step")) s.march_step = j["march_step"].get<double>();
     if (j.contains("renderer") && !parse_renderer(j["renderer"].get<std::string>(), s.renderer))
       fail(path, "renderer must be matryoshka, reference or raycast");
   } catch (const nlohmann::json::exception& e) {

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "render/camera.h"
+#include "render/intersect.h"
 
 namespace matryoshka {
 
@@ -34,6 +35,8 @@ struct Scene {
   Shading shading;
   std::array<float, 4> background{0.08f, 0.08f, 0.1f, 1.0f};
   RendererKind renderer = RendererKind::matryoshka;
+  IntersectionMethod method = IntersectionMethod::exact;
+  double march_step = 0.25;  // for IntersectionMethod::march, in cell widths along the ray
   float opaque_threshold = 0.995f;
 };
 
