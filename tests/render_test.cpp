@@ -2,7 +2,9 @@
 // order): the same image up to rounding, for many volumes, views and multi-surface scenes.
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <random>
 
 #include "core/error.h"
@@ -198,7 +200,7 @@ TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
   int checked = 0;
   for (uint32_t j = 0; j < 64; ++j)
     for (uint32_t i = 0; i < 64; ++i) {
-      const float t = f.image.depth[j * 64 + i];
+      const double t = f.image.depth[j * 64 + i];
       if (!std::isfinite(t)) continue;
       const Vec3 p = f.camera.ray_origin(i, j) + f.camera.dir * double(t);
       // Trilinear value at p, interpolated independently here.
@@ -244,6 +246,53 @@ TEST(Render, BadScenesGiveClearErrors) {
   c.direction.reset();
   const FrameResult f = empty.render(c);
   for (float x : f.image.rgba) EXPECT_EQ(x, 0.0f);
+}
+
+TEST(Render, ExtremeSpacingZoomAndImageSizes) {
+  ScratchDirectory dir;
+  const std::string stretched = make_volume(dir, "stretched", Field::noise, {24, 24, 6}, VoxelType::u8, {1, 1, 1000});
+  const std::string fine = make_volume(dir, "fine", Field::noise, {96, 96, 96});
+  CameraSpec c;
+  c.azimuth = 31;
+  c.elevation = 12;
+  c.width = c.height = 64;
+  CameraSpec down = c;
+  down.elevation = 89.5;  // along the long axis, so the 1000:1 cells fill the frame
+  expect_matches_reference(stretched, {Surface{60, {0.8f, 0.8f, 0.8f}, 1}}, down, "spacing 1:1:1000");
+  CameraSpec small = c;
+  small.width = small.height = 12;  // ~8 cells per pixel
+  Scene scene;
+  scene.volume_path = fine;
+  scene.surfaces = {Surface{90, {0.8f, 0.8f, 0.8f}, 1}};
+  {
+    RenderSession m(scene);
+    scene.renderer = RendererKind::reference;
+    RenderSession r(scene);
+    const Comparison cmp = compare(m.render(small).image, r.render(small).image);
+    EXPECT_LE(cmp.over_one, 0u) << "cells much smaller than a pixel";
+    CameraSpec zoomed = c;
+    zoomed.zoom = 60;  // a cell covers many pixels
+    scene.renderer = RendererKind::matryoshka;
+    RenderSession mz(scene);
+    const Comparison z = compare(mz.render(zoomed).image, r.render(zoomed).image);
+    EXPECT_LE(double(z.over_one), 0.001 * double(z.pixels)) << "extreme zoom";
+  }
+  scene.renderer = RendererKind::matryoshka;
+  scene.volume_path = stretched;
+  scene.surfaces = {Surface{60, {0.8f, 0.8f, 0.8f}, 1}};
+  RenderSession session(scene);
+  c = down;
+  CameraSpec one = c;
+  one.width = one.height = 1;
+  EXPECT_NO_THROW(session.render(one));
+  CameraSpec huge = c;
+  huge.width = huge.height = 8192;
+  const auto start = std::chrono::steady_clock::now();
+  const FrameResult big = session.render(huge);
+  std::printf("8192x8192 frame: %.2f s\n", std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  uint64_t covered = 0;
+  for (uint64_t p = 0; p < uint64_t(8192) * 8192; ++p) covered += big.image.rgba[4 * p + 3] > 0;
+  EXPECT_GT(covered, uint64_t(8192) * 8192 / 100);
 }
 
 TEST(Render, AneurismMatchesReference) {

@@ -93,7 +93,7 @@ class CellShader {
 
   // Intersects the current cell with the ray of pixel (i, j) for `surfaces`, compositing into
   // `rgba` (premultiplied) and recording the first hit's t in `depth`.
-  void shade_pixel(uint32_t surfaces, uint32_t i, uint32_t j, float* rgba, float* depth, FrameStats& stats) {
+  void shade_pixel(uint32_t surfaces, uint32_t i, uint32_t j, float* rgba, double* depth, FrameStats& stats) {
     const Vec3 o = camera_.ray_origin(i, j);
     double t0, t1;
     if (!clip_to_cell(o, camera_.dir, inverse_dir_, cell_, cells_, t0, t1)) return;
@@ -132,7 +132,7 @@ class CellShader {
       const float alpha = surface.opacity * (1 - rgba[3]);
       for (int c = 0; c < 3; ++c) rgba[c] += alpha * std::min(1.0f, surface.color[c] * shade + specular);
       rgba[3] += alpha;
-      if (*depth == std::numeric_limits<float>::infinity()) *depth = float(t0 + hits[h].s);
+      if (*depth == std::numeric_limits<double>::infinity()) *depth = t0 + hits[h].s;
       ++stats.hits;
     }
   }

@@ -87,8 +87,10 @@ inline int quadratic_roots(double a, double b, double c, double out[2]) {
 
 // One root of a monotone cubic on [lo, hi] with f(lo), f(hi) of opposite signs: Newton steps kept
 // inside a shrinking bracket, bisection when Newton leaves it.
-inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo) {
-  double x = 0.5 * (lo + hi);
+inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, double f_hi) {
+  // Start from the secant point: on a monotone piece it is already close.
+  double x = lo + (hi - lo) * f_lo / (f_lo - f_hi);
+  if (!(x > lo && x < hi)) x = 0.5 * (lo + hi);
   for (int iteration = 0; iteration < 100; ++iteration) {
     const double fx = f(x);
     if (fx == 0) return x;
@@ -108,6 +110,8 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo) 
 }
 
 // All roots of f in [0, length): crossings and touching (double) roots, ascending. At most 3.
+// A touching root is an interior extremum within rounding of zero whose neighbours lie on its own
+// side (otherwise the two crossings around it are found instead).
 inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
   double split[4];
   int n = 0;
@@ -117,26 +121,23 @@ inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) 
   for (int i = 0; i < nc; ++i)
     if (critical[i] > 0 && critical[i] < length) split[n++] = critical[i];
   split[n++] = length;
-  // Tolerance for a touching root: the size of rounding in evaluating f near the extremum.
+  double value[4];
+  for (int k = 0; k < n; ++k) value[k] = f(split[k]);
   const double scale = std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c) + std::fabs(f.d);
   const double touch = 1e-12 * scale;
   int roots = 0;
-  double f_start = f(split[0]);
-  if (f_start == 0) out[roots++] = 0;
-  for (int i = 0; i + 1 < n; ++i) {
-    const double lo = split[i], hi = split[i + 1];
-    const double f_lo = i == 0 ? f_start : f(lo);
-    const double f_hi = f(hi);
-    if (i > 0 && std::fabs(f_lo) <= touch && (roots == 0 || out[roots - 1] < lo)) {
-      // An extremum on the isovalue: the ray touches the surface.
-      out[roots++] = lo;
-      continue;
+  auto push = [&](double r) {
+    if (r < length && roots < 3 && (roots == 0 || r > out[roots - 1])) out[roots++] = r;
+  };
+  for (int k = 0; k + 1 < n; ++k) {
+    const double v = value[k];
+    if (v == 0) {
+      push(split[k]);
+    } else if (k > 0 && std::fabs(v) <= touch && (value[k - 1] < 0) == (v < 0) && (value[k + 1] < 0) == (v < 0)) {
+      push(split[k]);  // the ray touches the surface at this extremum
     }
-    if ((f_lo < 0 && f_hi > 0) || (f_lo > 0 && f_hi < 0)) {
-      const double r = bracketed_root(f, lo, hi, f_lo);
-      if (r < length && (roots == 0 || r > out[roots - 1])) out[roots++] = r;
-    }
-    if (roots == 3) break;
+    const double w = value[k + 1];
+    if ((v < 0 && w > 0) || (v > 0 && w < 0)) push(bracketed_root(f, split[k], split[k + 1], v, w));
   }
   return roots;
 }

@@ -16,7 +16,7 @@
 namespace matryoshka {
 
 Image::Image(uint32_t w, uint32_t h)
-    : width(w), height(h), rgba(uint64_t(w) * h * 4, 0.0f), depth(uint64_t(w) * h, std::numeric_limits<float>::infinity()) {}
+    : width(w), height(h), rgba(uint64_t(w) * h * 4, 0.0f), depth(uint64_t(w) * h, std::numeric_limits<double>::infinity()) {}
 
 std::vector<uint8_t> to_rgba8(const Image& image, const float bg[4]) {
   std::vector<uint8_t> out(uint64_t(image.width) * image.height * 4);
@@ -62,11 +62,15 @@ void write_png(const std::string& path, const Image& image, const float backgrou
   out.commit();
 }
 
-void write_pfm(const std::string& path, const std::vector<float>& values, uint32_t width, uint32_t height) {
+void write_pfm(const std::string& path, const std::vector<double>& values, uint32_t width, uint32_t height) {
   OutputFile out(path);
   const std::string header = "Pf\n" + std::to_string(width) + " " + std::to_string(height) + "\n-1.0\n";
   out.append(header.data(), header.size());
-  for (uint32_t row = height; row-- > 0;) out.append(values.data() + uint64_t(row) * width, uint64_t(width) * 4);
+  std::vector<float> row_values(width);
+  for (uint32_t row = height; row-- > 0;) {
+    for (uint32_t i = 0; i < width; ++i) row_values[i] = float(values[uint64_t(row) * width + i]);
+    out.append(row_values.data(), uint64_t(width) * 4);
+  }
   out.commit();
 }
 

@@ -34,16 +34,24 @@ struct CubicF {
   float operator()(float s) const { return ((a * s + b) * s + c) * s + d; }
 };
 
+// Repeated linear interpolation with the Illinois safeguard (halve the stale end's value), so the
+// bracket shrinks from both sides.
 float secant(const CubicF& f, float lo, float hi, float f_lo, float f_hi, int iterations) {
+  int stale = 0;
   for (int i = 0; i < iterations; ++i) {
     const float t = lo + (hi - lo) * f_lo / (f_lo - f_hi);
     const float ft = f(t);
+    if (ft == 0 || hi - lo <= 1e-6f * (1 + std::fabs(lo))) return t;
     if ((ft < 0) == (f_lo < 0)) {
       lo = t;
       f_lo = ft;
+      if (stale == -1) f_hi *= 0.5f;
+      stale = -1;
     } else {
       hi = t;
       f_hi = ft;
+      if (stale == 1) f_lo *= 0.5f;
+      stale = 1;
     }
   }
   return lo + (hi - lo) * f_lo / (f_lo - f_hi);
@@ -69,7 +77,7 @@ int intersect_marmitt(const Cubic& f64, double length, double out[3]) {
       continue;
     }
     if ((f_lo < 0) != (f_hi < 0) && f_hi != 0) {
-      const float r = secant(f, lo, hi, f_lo, f_hi, 3);
+      const float r = secant(f, lo, hi, f_lo, f_hi, 8);
       if (r < float(length)) out[roots++] = r;
     }
   }

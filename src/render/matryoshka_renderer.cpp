@@ -68,7 +68,7 @@ void reset_image(Image& image, uint32_t width, uint32_t height) {
     return;
   }
   std::fill(image.rgba.begin(), image.rgba.end(), 0.0f);
-  std::fill(image.depth.begin(), image.depth.end(), std::numeric_limits<float>::infinity());
+  std::fill(image.depth.begin(), image.depth.end(), std::numeric_limits<double>::infinity());
 }
 
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
@@ -149,7 +149,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
               inside = cr >= -1e-9;
             }
             if (!inside) continue;
-            float* depth = image.depth.data() + uint64_t(j) * camera.width + i;
+            double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
             shader.shade_pixel(active, uint32_t(i), uint32_t(j), rgba, depth, st);
             if (rgba[3] >= scene.opaque_threshold) ++opaque;
           }

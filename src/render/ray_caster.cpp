@@ -114,7 +114,7 @@ void render_raycast_frame(const Volume& volume, const MacrocellGrid* macrocells,
       CellShader<T> shader(volume, camera, scene);
       for (uint32_t i = 0; i < camera.width; ++i) {
         float* rgba = image.pixel(i, j);
-        float* depth = image.depth.data() + uint64_t(j) * camera.width + i;
+        double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
         const Vec3 o = camera.ray_origin(i, j);
         double t0, t1;
         if (!ray_box(o, camera.dir, box_lo, box_hi, t0, t1)) continue;
