@@ -6,6 +6,7 @@
 
 #include <bit>
 #include <chrono>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <limits>
@@ -63,6 +64,8 @@ IntervalTree::IntervalTree(const std::string& path) : file_(path) {
       fail_format(path, "node[" + std::to_string(p - 1) + "].start/count", at, "contiguous ranges inside the lists",
                   std::to_string(n.start) + "+" + std::to_string(n.count));
     expected_start += n.count;
+    if (header_.version_minor <= kTreeVersionMinor && load_le<uint64_t>(file_.data() + at + 56) != 0)
+      fail_format(path, "node[" + std::to_string(p - 1) + "].reserved", at + 56, "0", "non-zero");
     if (n.low_bucket_begin > bucket_count || n.low_bucket_count > bucket_count - n.low_bucket_begin ||
         n.high_bucket_begin > bucket_count || n.high_bucket_count > bucket_count - n.high_bucket_begin ||
         n.constant_begin > n.count || n.constant_count > n.count - n.constant_begin)
@@ -440,6 +443,13 @@ QueryStats TreeQuery::run() {
 
 QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink) const {
   check_volume(volume);
+  // A range-limited tree lacks cells active only outside its range: refuse rather than answer short.
+  if ((header_.flags & kTreeFlagRangeLimited) && !(isovalue >= header_.range_low && isovalue <= header_.range_high)) {
+    char text[160];
+    std::snprintf(text, sizeof text, ": isovalue %.17g is outside [%.17g, %.17g], the range this tree was built for",
+                  isovalue, header_.range_low, header_.range_high);
+    throw Error(path() + text, 2);
+  }
   TreeQuery query(*this, volume, isovalue, sink);
   return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
 }

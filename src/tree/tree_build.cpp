@@ -111,6 +111,16 @@ struct RecordContext {
   double range_low = 0, range_high = 0;
 };
 
+// The codes assume every value lies in the volume header's [value_min, value_max] (integer codes
+// are offsets into that range); a volume whose statistics lie would index outside the cursor
+// arrays, so refuse it instead (the volume reader does not check statistics against voxels).
+template <typename T>
+void check_in_code_range(const RecordContext& ctx, T mn, T mx) {
+  const ValueCodes& c = *ctx.codes;
+  if (!(double(mn) >= c.value(0) && double(mx) <= c.value(c.count() - 1)))
+    fail(ctx.volume->path(), "voxel values outside the header's value_min..value_max (statistics do not match the voxels)");
+}
+
 // All records whose cells (or groups) the brick owns, in z, y, x order.
 template <typename T>
 void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<Record>& out) {
@@ -136,6 +146,7 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
         for (uint64_t x = begin[0]; x < end[0]; ++x) {
           const CellRange<T> r = cells.cell(x - begin[0], y - begin[1], z - begin[2]);
           if (!keep(r.min, r.max)) continue;
+          check_in_code_range(ctx, r.min, r.max);
           out.push_back({low_code(*ctx.codes, r.min), high_code(*ctx.codes, r.max), ctx.geometry.pack(x, y, z), 0, 0});
         }
     return;
@@ -157,6 +168,7 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
             index[n++] = uint8_t(k);
           }
         if (!keep(mn, mx)) continue;
+        check_in_code_range(ctx, mn, mx);
         Record r{low_code(*ctx.codes, mn), high_code(*ctx.codes, mx), ctx.geometry.pack(x / 2, y / 2, z / 2), 0, 0};
         if (ordered) {
           // Valid cells first, sorted; absent cells fill the tail (the query stops before them).
@@ -225,6 +237,7 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   ctx.variant = options.variant;
   ctx.codes = &codes;
   ctx.geometry = TreeGeometry::make(volume.dims(), options.variant);
+  if (ctx.geometry.ref_bytes > 8) fail(volume.path(), "too large for a tree: cell coordinates need more than 64 bits");
   ctx.cells = volume.cell_dims();
   if (options.range_low || options.range_high) {
     ctx.range_limited = true;

@@ -144,16 +144,27 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   for (int a = 0; a < 3; ++a)
     if (h.coordinate_bits[a] != g.bits[a])
       fail_format(file, "coordinate_bits", kOffBits + a, str(g.bits[a]), str(h.coordinate_bits[a]));
+  const uint32_t total_bits = uint32_t(g.bits[0]) + g.bits[1] + g.bits[2];
+  if (total_bits > 64)
+    fail_format(file, "coordinate_bits", kOffBits, "at most 64 bits in all (references of at most 8 bytes)",
+                str(total_bits) + " bits");
   if (h.ref_bytes != g.ref_bytes) fail_format(file, "ref_bytes", kOffRefBytes, str(g.ref_bytes), str(h.ref_bytes));
-  const uint64_t max_records = g.record_dims[0] * g.record_dims[1] * g.record_dims[2];
+  // The product of the record dims can exceed 2^64 - 1: saturate instead of wrapping.
+  uint64_t max_records = 1;
+  for (int a = 0; a < 3; ++a)
+    if (__builtin_mul_overflow(max_records, g.record_dims[a], &max_records)) max_records = UINT64_MAX;
   if (h.record_count > max_records)
     fail_format(file, "record_count", kOffRecords, "at most " + str(max_records), str(h.record_count));
-  if (p[kOffBitsReserved] != 0) fail_format(file, "reserved", kOffBitsReserved, "0", "non-zero");
+  if (h.version_minor <= kTreeVersionMinor && p[kOffBitsReserved] != 0)
+    fail_format(file, "reserved", kOffBitsReserved, "0", "non-zero");
   h.flags = load_le<uint32_t>(p + kOffFlags);
   if (h.flags & ~kTreeFlagRangeLimited) fail_format(file, "flags", kOffFlags, "only bit 0", str(h.flags));
   h.file_size = load_le<uint64_t>(p + kOffFileSize);
   if (h.file_size != available)
     fail_format(file, "file_size", kOffFileSize, str(h.file_size) + " bytes on disk", str(available) + " (file truncated or extended)");
+  if (h.record_count > available / h.ref_bytes)  // each reference array lies inside the file
+    fail_format(file, "record_count", kOffRecords, "at most " + str(available / h.ref_bytes) + " (file size / ref_bytes)",
+                str(h.record_count));
   // Reserved space must be zero in files of this minor version; later minors may use it.
   if (h.version_minor <= kTreeVersionMinor) {
     for (uint32_t i = kOffReserved0; i < kOffSections; ++i)
@@ -172,7 +183,7 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
     section.bytes = load_le<uint64_t>(e + 8);
     section.crc = load_le<uint32_t>(e + 16);
     const std::string field = std::string("section.") + tree_section_name(s);
-    if (load_le<uint32_t>(e + 20) != 0) fail_format(file, field + ".reserved", kOffSections + s * kSectionEntrySize + 20, "0", "non-zero");
+    if (h.version_minor <= kTreeVersionMinor && load_le<uint32_t>(e + 20) != 0) fail_format(file, field + ".reserved", kOffSections + s * kSectionEntrySize + 20, "0", "non-zero");
     if (section.offset % 64 != 0 || section.offset < kTreeHeaderSize || section.offset > available ||
         section.bytes > available - section.offset)
       fail_format(file, field, kOffSections + s * kSectionEntrySize, "a 64-byte aligned range inside the file",
