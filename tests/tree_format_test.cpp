@@ -98,6 +98,7 @@ struct ParsedTree {
   int64_t code_offset;
   uint64_t dims[3], fingerprint, volume_file_size, record_count, node_count, file_size;
   double range_low, range_high;
+  std::string volume_name;
   uint8_t bits[3];
   Section sections[8];
   std::vector<double> boundaries;
@@ -140,7 +141,15 @@ ParsedTree parse_by_hand(const std::string& path) {
     t.sections[s] = {le(b, e, 8), le(b, e + 8, 8), uint32_t(le(b, e + 16, 4))};
     EXPECT_EQ(le(b, e + 20, 4), 0u) << "section " << s << " reserved";
   }
-  for (uint64_t i = 336; i < 508; ++i) EXPECT_EQ(b[i], 0) << "reserved byte " << i;
+  // volume_name: a zero-terminated file name in 336..463, zero-padded.
+  {
+    uint64_t n = 0;
+    while (n < 128 && b[336 + n]) ++n;
+    EXPECT_LT(n, 128u) << "volume_name unterminated";
+    t.volume_name.assign(reinterpret_cast<const char*>(b.data() + 336), n);
+    for (uint64_t i = 336 + n; i < 464; ++i) EXPECT_EQ(b[i], 0) << "volume_name padding " << i;
+  }
+  for (uint64_t i = 464; i < 508; ++i) EXPECT_EQ(b[i], 0) << "reserved byte " << i;
   EXPECT_EQ(le(b, 508, 4), zcrc(b.data(), 508)) << "header_crc";
 
   const Section& nodes = t.sections[0];
@@ -658,6 +667,7 @@ TEST(TreeFormat, HandBuiltTreeFromTheSpecIsAcceptedAndMatchesTheBuilder) {
   put_f64(b, 112, 7);
   b[120] = b[121] = b[122] = 1;
   put_le(b, 128, 960, 8);
+  std::memcpy(b.data() + 336, "e.vol", 5);  // volume_name
   const uint64_t offsets[8] = {512, 704, 768, 768, 832, 896, 960, 960}, sizes[8] = {192, 32, 0, 8, 16, 16, 0, 0};
   // nodes: p=1 empty, p=2 {start 0, count 2, low buckets [0,1), high [1,2), constant_begin 1}, p=3 empty.
   auto node = [&](int p, uint64_t start, uint64_t count, uint64_t lb, uint64_t hb, uint32_t lc, uint32_t hc, uint64_t cb) {
@@ -734,7 +744,7 @@ TEST(TreeFormat, BadHeaderFieldsGiveClearErrorsNamingTheField) {
       {"chunk bytes", 44, 3000, 4, "'chunk_bytes' at byte 44"},
       {"node count", 96, 7, 8, "'node_count' at byte 96"},
       {"record count", 88, 1ull << 40, 8, "'record_count' at byte 88"},
-      {"reserved", 400, 1, 1, "'reserved' at byte 400"},
+      {"reserved", 480, 1, 1, "'reserved' at byte 480"},
       {"section reserved", 144 + 24 * 5 + 20, 1, 4, "'section.high_refs.reserved'"},
       {"section size", 144 + 24 * 4 + 8, 12, 8, "'section.low_refs.bytes'"},
       {"section alignment", 144 + 24 * 1, 520, 8, "'section.buckets'"},
@@ -757,7 +767,7 @@ TEST(TreeFormat, BadHeaderFieldsGiveClearErrorsNamingTheField) {
   // A newer minor version: reserved bytes are ignored (still CRC-covered), the file opens.
   std::vector<uint8_t> newer = good;
   put_le(newer, 10, 1, 2);
-  newer[400] = 7;
+  newer[480] = 7;
   newer[123] = 1;
   put_le(newer, 144 + 20, 9, 4);
   reseal_tree_header(newer);

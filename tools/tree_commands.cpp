@@ -60,14 +60,14 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
     };
     auto args = std::make_shared<Args>();
     sub->add_option("tree", args->tree, "Tree file")->required();
-    sub->add_option("--volume", args->volume, "Volume file (default: the tree's name without .tree + .vol, or as recorded)");
+    sub->add_option("--volume", args->volume, "Volume file (default: the volume named in the tree, beside it)");
     sub->add_option("--isovalue,-q", args->isovalues, "Isovalue (repeatable)");
     sub->add_flag("--all", args->all, "Every integer value of a u8 volume, else --count evenly spaced values");
     sub->add_option("--count", args->count, "With --all on non-u8 volumes: how many values")->capture_default_str();
     sub->add_flag("--json", args->json, "Print JSON");
     commands.add(sub, [args] {
       IntervalTree tree(args->tree);
-      const std::string volume_path = args->volume.empty() ? default_volume_for_tree(args->tree) : args->volume;
+      const std::string volume_path = args->volume.empty() ? default_volume_for_tree(tree) : args->volume;
       Volume volume(volume_path);
       tree.check_volume(volume);
       std::vector<double> isovalues = args->isovalues;

@@ -19,13 +19,19 @@ std::vector<double> all_isovalues(const Volume& volume, uint32_t count) {
   return values;
 }
 
-std::string default_volume_for_tree(const std::string& tree_path) {
+std::string default_volume_for_tree(const IntervalTree& tree) {
+  const std::string& tree_path = tree.path();
+  if (!tree.header().volume_name.empty()) {
+    const auto beside = std::filesystem::path(tree_path).parent_path() / tree.header().volume_name;
+    if (std::filesystem::exists(beside)) return beside.string();
+  }
   std::filesystem::path p(tree_path);
   if (p.extension() == ".tree") {
     p.replace_extension(".vol");
     if (std::filesystem::exists(p)) return p.string();
   }
-  throw Error(tree_path + ": name the volume with --volume (no " + p.string() + " beside the tree)", 2);
+  throw Error(tree_path + ": name the volume with --volume (neither '" + tree.header().volume_name + "' nor " + p.string() +
+                  " is beside the tree)", 2);
 }
 
 nlohmann::json QueryRun::to_json(const IntervalTree& tree) const {

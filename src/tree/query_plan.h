@@ -14,8 +14,9 @@ namespace matryoshka {
 // evenly spaced over the data range.
 std::vector<double> all_isovalues(const Volume& volume, uint32_t count);
 
-// Where a tree's volume is when the user does not say: TREE with ".tree" replaced by ".vol".
-std::string default_volume_for_tree(const std::string& tree_path);
+// Where a tree's volume is when the user does not say: the volume file named in the tree, beside
+// the tree; else TREE with ".tree" replaced by ".vol".
+std::string default_volume_for_tree(const IntervalTree& tree);
 
 struct QueryRun {
   std::vector<QueryStats> queries;

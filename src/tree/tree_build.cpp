@@ -17,6 +17,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <vector>
 
 #include "core/byte_order.h"
@@ -342,6 +343,10 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   h.dims = volume.dims();
   h.volume_fingerprint = volume.fingerprint();
   h.volume_file_size = volume.file_size();
+  {
+    const std::string name = std::filesystem::path(volume.path()).filename().string();
+    if (name.size() < kVolumeNameBytes) h.volume_name = name;
+  }
   h.record_count = records;
   h.node_count = m;
   h.range_low = ctx.range_limited ? ctx.range_low : volume.header().value_min;

@@ -57,7 +57,8 @@ enum : uint32_t {
   kOffDims = 48, kOffFingerprint = 72, kOffVolumeSize = 80, kOffRecords = 88, kOffNodes = 96,
   kOffRangeLow = 104, kOffRangeHigh = 112, kOffBits = 120, kOffBitsReserved = 123, kOffFlags = 124,
   kOffFileSize = 128, kOffReserved0 = 136, kOffSections = 144, kSectionEntrySize = 24,
-  kOffReserved = kOffSections + kSectionCount * kSectionEntrySize, kOffHeaderCrc = 508,
+  kOffVolumeName = kOffSections + kSectionCount * kSectionEntrySize,
+  kOffReserved = kOffVolumeName + kVolumeNameBytes, kOffHeaderCrc = 508,
 };
 std::string str(uint64_t v) { return std::to_string(v); }
 }  // namespace
@@ -85,6 +86,7 @@ void encode_tree_header(const TreeHeader& h, uint8_t out[kTreeHeaderSize]) {
   for (int a = 0; a < 3; ++a) out[kOffBits + a] = h.coordinate_bits[a];
   store_le<uint32_t>(out + kOffFlags, h.flags);
   store_le<uint64_t>(out + kOffFileSize, h.file_size);
+  if (h.volume_name.size() < kVolumeNameBytes) std::memcpy(out + kOffVolumeName, h.volume_name.data(), h.volume_name.size());
   for (int s = 0; s < kSectionCount; ++s) {
     uint8_t* e = out + kOffSections + s * kSectionEntrySize;
     store_le<uint64_t>(e, h.sections[s].offset);
@@ -132,6 +134,17 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   }
   h.volume_fingerprint = load_le<uint64_t>(p + kOffFingerprint);
   h.volume_file_size = load_le<uint64_t>(p + kOffVolumeSize);
+  {
+    const char* name = reinterpret_cast<const char*>(p + kOffVolumeName);
+    size_t n = 0;
+    while (n < kVolumeNameBytes && name[n]) ++n;
+    if (n == kVolumeNameBytes) fail_format(file, "volume_name", kOffVolumeName, "a zero-terminated name", "no terminator");
+    for (size_t i = n; i < kVolumeNameBytes; ++i)
+      if (name[i] != 0) fail_format(file, "volume_name", kOffVolumeName + i, "zero padding", "non-zero");
+    h.volume_name.assign(name, n);
+    if (h.volume_name.find('/') != std::string::npos)
+      fail_format(file, "volume_name", kOffVolumeName, "a file name without '/'", h.volume_name);
+  }
   h.record_count = load_le<uint64_t>(p + kOffRecords);
   h.node_count = load_le<uint64_t>(p + kOffNodes);
   if (h.node_count != h.code_count) fail_format(file, "node_count", kOffNodes, str(h.code_count) + " (= code_count)", str(h.node_count));

@@ -31,6 +31,7 @@ const char* tree_section_name(int section);
 constexpr int kFirstChunkedSection = kSectionLowRefs;
 
 constexpr uint32_t kTreeFlagRangeLimited = 1u << 0;
+constexpr uint32_t kVolumeNameBytes = 128;  // UTF-8, zero-padded; longer names are not stored
 
 struct SectionEntry {
   uint64_t offset = 0;
@@ -50,6 +51,7 @@ struct TreeHeader {
   Dims dims{1, 1, 1};  // the volume's voxel dims
   uint64_t volume_fingerprint = 0;
   uint64_t volume_file_size = 0;
+  std::string volume_name;  // file name of the volume (no directory), so `query TREE` can find it
   uint64_t record_count = 0;  // cells (normal) or 2x2x2 groups (grouped, ordered)
   uint64_t node_count = 0;
   double range_low = 0, range_high = 0;  // isovalues the tree answers
