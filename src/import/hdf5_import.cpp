@@ -169,7 +169,7 @@ std::string type_name(hid_t type) {
   switch (cls) {
     case H5T_INTEGER:
       return std::string(H5Tget_sign(type) == H5T_SGN_NONE ? "u" : "i") + std::to_string(size * 8) + order();
-    case H5T_FLOAT: return "f" + std::to_string(size * 8) + order();
+    case H5T_FLOAT: return std::string("f").append(std::to_string(size * 8)).append(order());
     case H5T_STRING: return "string";
     case H5T_COMPOUND: return "compound";
     case H5T_ENUM: return "enum";
@@ -189,6 +189,7 @@ struct DatasetInfo {
   std::string type;
   std::vector<hsize_t> chunks;  // empty: not chunked
   std::vector<std::string> filters;
+  std::vector<std::string> missing_filters;  // mandatory filters this HDF5 library lacks
   bool simple = true;
 };
 
@@ -219,7 +220,10 @@ DatasetInfo inspect(hid_t dataset, const std::string& path) {
       char name[128] = {0};
       const H5Z_filter_t id = H5Pget_filter2(dcpl, unsigned(i), &flags, &elements, nullptr, sizeof name, name, &config);
       std::string label = name[0] ? name : "filter " + std::to_string(id);
-      if (id >= 0 && H5Zfilter_avail(id) <= 0) label += " (unavailable)";
+      if (id >= 0 && H5Zfilter_avail(id) <= 0) {
+        if (!(flags & H5Z_FLAG_OPTIONAL)) info.missing_filters.push_back(label + " (id " + std::to_string(id) + ")");
+        label += " (unavailable)";
+      }
       info.filters.push_back(label);
     }
   }
@@ -230,7 +234,10 @@ DatasetInfo inspect(hid_t dataset, const std::string& path) {
 std::string shape_text(const std::vector<hsize_t>& shape) {
   if (shape.empty()) return "scalar";
   std::string s;
-  for (size_t i = 0; i < shape.size(); ++i) s += (i ? "x" : "") + std::to_string(shape[i]);
+  for (size_t i = 0; i < shape.size(); ++i) {
+    if (i) s += 'x';
+    s += std::to_string(shape[i]);
+  }
   return s;
 }
 
@@ -271,7 +278,7 @@ std::vector<double> numeric_attribute(hid_t object, const char* name) {
   Handle space(H5Aget_space(attribute), H5Sclose);
   const hssize_t n = H5Sget_simple_extent_npoints(space);
   if (n <= 0 || n > 16) return {};
-  std::vector<double> values(size_t(n));
+  std::vector<double> values(static_cast<size_t>(n));
   if (H5Aread(attribute, H5T_NATIVE_DOUBLE, values.data()) < 0) {
     H5Eclear2(H5E_DEFAULT);
     return {};
@@ -447,23 +454,18 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
     fail(input, what + "; datasets: " + dataset_list(file));
   }
 
-  // Chunk cache off: reads are chunk-aligned along the streamed axis, so a cache would only hold
-  // chunks on column borders, which the next column reaches much later.
-  Handle dapl(H5Pcreate(H5P_DATASET_ACCESS), H5Pclose);
-  H5Pset_chunk_cache(dapl, 0, 0, 1.0);
-  Handle dataset(check(H5Dopen2(file, path.c_str(), dapl), input, "cannot open dataset '" + path + "'"), H5Dclose);
-  const DatasetInfo info = inspect(dataset, path);
   const std::string object = "dataset '" + path + "'";
+  Handle dataset(check(H5Dopen2(file, path.c_str(), H5P_DEFAULT), input, "cannot open " + object), H5Dclose);
+  const DatasetInfo info = inspect(dataset, path);
   const int rank = int(info.shape.size());
   if (!info.simple || (rank != 3 && rank != 4))
     fail(input, object + " has shape " + shape_text(info.shape) + " (rank " + std::to_string(rank) +
                     "); expected a 3D volume, or a 4D dataset with --index");
   for (hsize_t s : info.shape)
     if (s == 0) fail(input, object + " is empty (shape " + shape_text(info.shape) + ")");
-  for (const auto& f : info.filters)
-    if (f.find("(unavailable)") != std::string::npos)
-      fail(input, object + " needs HDF5 filter '" + f.substr(0, f.find(" (")) +
-                      "', which this HDF5 library does not have (install the filter plugin, HDF5_PLUGIN_PATH)");
+  if (!info.missing_filters.empty())
+    fail(input, object + " needs HDF5 filter " + info.missing_filters.front() +
+                    ", which this HDF5 library does not have (install its plugin and set HDF5_PLUGIN_PATH)");
 
   Axes axes{};
   if (rank == 4) {
@@ -544,36 +546,68 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
   }
   const uint64_t brick_bytes = std::min<uint64_t>(E + 1, d.dims[0]) * std::min<uint64_t>(E + 1, d.dims[1]) *
                                std::min<uint64_t>(E + 1, d.dims[2]) * vs;
-  // HDF5's own buffers while reading: a decompressed and a compressed chunk, the conversion buffer.
-  const uint64_t library_bytes = 2 * chunk_bytes + (1u << 20);
   const uint64_t budget = options.memory_budget;
+  // HDF5 converts types in strips of this size.
+  const uint64_t conversion_bytes = std::clamp<uint64_t>(budget / 16, 64u << 10, 1u << 20);
   const uint64_t stream_bricks = bricks.counts[size_t(axes.output_axis[0])];
   const uint64_t row_bricks = bricks.counts[1];  // spatial[1] is always y
   auto window_planes = [&](uint64_t read_planes) { return std::min<uint64_t>(E + read_planes, n0 + E); };
   auto column_rows = [&](uint64_t row_count) { return std::min<uint64_t>(row_count * E + 1, n1); };
-  const uint64_t min_read = std::min<uint64_t>(chunk0, n0);
-  const uint64_t fixed = library_bytes + brick_bytes;
-  uint64_t rows_per_column = row_bricks;  // brick rows per column
-  while (rows_per_column > 1 &&
-         fixed + window_planes(min_read) * column_rows(rows_per_column) * n2 * vs > budget)
-    rows_per_column = (rows_per_column + 1) / 2;
-  const uint64_t minimum = fixed + window_planes(min_read) * column_rows(rows_per_column) * n2 * vs;
-  if (minimum > budget)
+  struct Plan {
+    bool chunk_aligned = false;  // reads cover whole chunk layers (and a one-chunk cache is kept)
+    uint64_t library_bytes = 0, min_read = 1, rows_per_column = 1, minimum = 0;
+  };
+  auto make_plan = [&](bool chunk_aligned) {
+    Plan p;
+    p.chunk_aligned = chunk_aligned;
+    // HDF5's own buffers: the one-chunk cache and a compressed chunk, or (unaligned, unfiltered)
+    // nothing but the conversion buffer.
+    p.library_bytes = (chunk_aligned ? 2 * chunk_bytes : 0) + conversion_bytes;
+    p.min_read = chunk_aligned ? std::min<uint64_t>(chunk0, n0) : 1;
+    const uint64_t fixed = p.library_bytes + brick_bytes;
+    p.rows_per_column = row_bricks;
+    while (p.rows_per_column > 1 &&
+           fixed + window_planes(p.min_read) * column_rows(p.rows_per_column) * n2 * vs > budget)
+      p.rows_per_column = (p.rows_per_column + 1) / 2;
+    p.minimum = fixed + window_planes(p.min_read) * column_rows(p.rows_per_column) * n2 * vs;
+    return p;
+  };
+  // Chunked datasets are read in whole chunk layers. Filtered chunks must be: HDF5 decompresses
+  // whole chunks. Unfiltered ones may fall back to plane-wise reads when a chunk layer is too big.
+  Plan plan = make_plan(!info.chunks.empty());
+  if (plan.minimum > budget && plan.chunk_aligned && info.filters.empty()) plan = make_plan(false);
+  if (plan.minimum > budget)
     fail(input, "memory budget " + std::to_string(budget) + " bytes is too small for " + object + " (shape " +
-                    shape_text(info.shape) + "): it needs at least " + std::to_string(minimum) +
-                    " bytes (brick edge " + std::to_string(E) + ", chunk extent " + std::to_string(chunk0) +
-                    " along the slowest axis); raise --memory");
+                    shape_text(info.shape) + "): it needs at least " + std::to_string(plan.minimum) +
+                    " bytes (brick edge " + std::to_string(E) + ", " +
+                    (plan.chunk_aligned ? "chunk extent " + std::to_string(chunk0) + " along the slowest axis"
+                                        : std::string("one brick row")) +
+                    "); raise --memory");
+  const uint64_t library_bytes = plan.library_bytes, min_read = plan.min_read, rows_per_column = plan.rows_per_column;
+  const uint64_t fixed = library_bytes + brick_bytes;
   const uint64_t plane_bytes = column_rows(rows_per_column) * n2 * vs;
-  // Planes per read: whole chunk layers, as many as the budget allows, up to ~256 MiB per read.
+  // Planes per read: whole chunk layers, as many as the budget allows, up to ~128 MiB per read.
   uint64_t read_planes = min_read;
   {
     const uint64_t room = (budget - fixed) / plane_bytes;  // planes the window may hold
-    const uint64_t cap = std::max<uint64_t>(min_read, (256ull << 20) / plane_bytes);
+    const uint64_t cap = std::max<uint64_t>(min_read, (128ull << 20) / plane_bytes);
     uint64_t layers = room > E ? (room - E) / min_read : 1;
     layers = std::max<uint64_t>(1, std::min<uint64_t>(layers, std::max<uint64_t>(1, cap / min_read)));
     read_planes = std::min<uint64_t>(layers * min_read, ((n0 + min_read - 1) / min_read) * min_read);
   }
   const uint64_t capacity = window_planes(read_planes);
+  if (!info.chunks.empty()) {
+    // Aligned reads want no chunk twice (but on column borders, reached much later), so the cache
+    // holds exactly one chunk. It must hold that one: without a cache HDF5 reads unfiltered chunks
+    // straight into the strided memory selection, one pread per chunk row, many times slower.
+    // Unaligned (unfiltered, chunk layers too big for the budget): no cache, direct reads.
+    Handle dapl(H5Pcreate(H5P_DATASET_ACCESS), H5Pclose);
+    check_status(H5Pset_chunk_cache(dapl, 521, plan.chunk_aligned ? size_t(chunk_bytes + 4096) : 0, 1.0), input,
+                 "cannot configure the chunk cache");
+    dataset = Handle(check(H5Dopen2(file, path.c_str(), dapl), input, "cannot open " + object), H5Dclose);
+  }
+  Handle dxpl(H5Pcreate(H5P_DATASET_XFER), H5Pclose);
+  check_status(H5Pset_buffer(dxpl, conversion_bytes, nullptr, nullptr), input, "cannot set the conversion buffer");
 
   // A batch of bricks is cut in parallel, then written in order.
   const uint64_t batch_room = budget - fixed - capacity * plane_bytes;
@@ -593,11 +627,18 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
     const uint64_t y0 = row0 * E;
     const uint64_t y_rows = std::min<uint64_t>(row1 * E + 1, n1) - y0;
     const uint64_t this_plane = y_rows * n2 * vs;
-    uint64_t first = 0, filled = 0;  // window holds planes [first, filled)
+    // The window's first plane is plane `first` of the dataset; it holds planes up to `filled`.
+    uint64_t first = 0, filled = 0;
     for (uint64_t layer = 0; layer < stream_bricks; ++layer) {
       const uint64_t need = std::min<uint64_t>(layer * E + E + 1, n0);
       while (filled < need) {
         const uint64_t count = std::min<uint64_t>(read_planes, n0 - filled);
+        if (filled - first + count > capacity) {
+          // Drop the planes earlier layers used, keeping this layer's (at most E, so the read fits).
+          const uint64_t keep_from = layer * E;
+          std::memmove(window.data(), window.data() + (keep_from - first) * this_plane, (filled - keep_from) * this_plane);
+          first = keep_from;
+        }
         hsize_t start[4] = {0, 0, 0, 0}, extent[4] = {1, 1, 1, 1};
         if (axes.component >= 0) start[axes.component] = options.index.value_or(0);
         start[axes.spatial[0]] = filled;
@@ -610,31 +651,31 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
         const hsize_t memory_extent[3] = {count, y_rows, n2};
         Handle memory_space(H5Screate_simple(3, memory_extent, nullptr), H5Sclose);
         uint8_t* target = window.data() + (filled - first) * this_plane;
-        if (H5Dread(dataset, types.memory, memory_space, file_space, H5P_DEFAULT, target) < 0)
+        if (H5Dread(dataset, types.memory, memory_space, file_space, dxpl, target) < 0)
           fail(input, object + ": cannot read planes " + std::to_string(filled) + ".." +
                           std::to_string(filled + count - 1) + ": " + hdf5_message());
         ++reads;
         const uint64_t n = count * y_rows * n2;
         if (types.int64_to_double) {
-          // In place: 8-byte integers become 8-byte doubles, refused when not exact.
-          constexpr double kExact = 9007199254740992.0;  // 2^53
+          // In place: 8-byte integers become 8-byte doubles; refused unless exact (|v| <= 2^53).
+          constexpr uint64_t kExact = 1ull << 53;
           for (uint64_t i = 0; i < n; ++i) {
             double v;
-            bool exact;
             if (types.is_signed) {
               int64_t x;
               std::memcpy(&x, target + i * 8, 8);
-              exact = x >= -int64_t(1ll << 53) && x <= int64_t(1ll << 53);
+              if (x < -int64_t(kExact) || x > int64_t(kExact))
+                fail(input, object + " holds " + std::to_string(x) +
+                                ", beyond +-2^53: f64 cannot hold it exactly, so the import is refused");
               v = double(x);
-              if (!exact) fail(input, object + " holds " + std::to_string(x) + ", beyond +-2^53: f64 cannot hold it exactly, so the import is refused");
             } else {
               uint64_t x;
               std::memcpy(&x, target + i * 8, 8);
-              exact = x <= (1ull << 53);
+              if (x > kExact)
+                fail(input, object + " holds " + std::to_string(x) +
+                                ", beyond 2^53: f64 cannot hold it exactly, so the import is refused");
               v = double(x);
-              if (!exact) fail(input, object + " holds " + std::to_string(x) + ", beyond 2^53: f64 cannot hold it exactly, so the import is refused");
             }
-            (void)kExact;
             std::memcpy(target + i * 8, &v, 8);
           }
         }
@@ -684,13 +725,6 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
           writer.write_brick(b[0], b[1], b[2], brick_batch.data() + (k - k0) * brick_bytes);
         }
         progress.advance(k1 - k0);
-      }
-      // Keep the planes the next layer needs (from its first plane on: the shared apron and any
-      // planes already read ahead).
-      const uint64_t keep_from = std::min<uint64_t>((layer + 1) * E, filled);
-      if (keep_from > first) {
-        std::memmove(window.data(), window.data() + (keep_from - first) * this_plane, (filled - keep_from) * this_plane);
-        first = keep_from;
       }
     }
   }

@@ -35,10 +35,17 @@ void initialize_openvdb() {
   std::call_once(once, [] { openvdb::initialize(); });
 }
 
-// Library messages can span lines; ours are one line.
+// Library messages can span lines or carry bytes read from a broken file; ours are one printable line.
 std::string one_line(const std::string& text) {
   std::string s;
-  for (char c : text) s += (c == '\n' || c == '\r' || c == '\t') ? ' ' : c;
+  for (char c : text) {
+    const unsigned char u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u >= 0x7f) {
+      if (s.empty() || s.back() != ' ') s += ' ';
+    } else {
+      s += c;
+    }
+  }
   while (!s.empty() && s.back() == ' ') s.pop_back();
   if (s.size() > 300) s = s.substr(0, 297) + "...";
   return s;
@@ -60,7 +67,9 @@ auto guarded(const std::string& path, const std::string& what, F&& f) -> decltyp
   }
 }
 
-// The file exists and starts with the VDB magic, before OpenVDB sees it.
+void check_vdb_layout(const std::string& path);
+
+// The file exists, starts with the VDB magic and holds its grids whole, before OpenVDB sees it.
 void check_vdb_file(const std::string& path) {
   std::error_code ec;
   if (!std::filesystem::exists(path, ec)) fail(path, "no such file");
@@ -74,6 +83,82 @@ void check_vdb_file(const std::string& path) {
   for (int i = 7; i >= 0; --i) magic = (magic << 8) | head[i];
   if ((magic & 0xffffffffull) != 0x56444220ull)
     fail(path, "not an OpenVDB file (no VDB magic 0x56444220 at byte 0)");
+  in.close();
+  check_vdb_layout(path);
+}
+
+// Walks the header and grid descriptors (formats of OpenVDB's Archive/File/GridDescriptor) and
+// checks that every grid lies inside the file: OpenVDB itself reads truncated grids silently.
+void check_vdb_layout(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  in.seekg(0, std::ios::end);
+  const uint64_t size = uint64_t(in.tellg());
+  in.seekg(0);
+  uint64_t at = 0;
+  auto corrupt = [&](const std::string& what) {
+    fail(path, "corrupted or truncated OpenVDB file: " + what + " (at byte " + std::to_string(at) + " of " +
+                   std::to_string(size) + ")");
+  };
+  auto bytes = [&](void* out, uint64_t n, const char* what) {
+    if (at + n > size) corrupt(std::string("the file ends inside ") + what);
+    in.read(static_cast<char*>(out), std::streamsize(n));
+    if (!in) corrupt(std::string("cannot read ") + what);
+    at += n;
+  };
+  auto u32 = [&](const char* what) {
+    unsigned char b[4];
+    bytes(b, 4, what);
+    return uint32_t(b[0]) | uint32_t(b[1]) << 8 | uint32_t(b[2]) << 16 | uint32_t(b[3]) << 24;
+  };
+  auto i64 = [&](const char* what) {
+    unsigned char b[8];
+    bytes(b, 8, what);
+    uint64_t v = 0;
+    for (int i = 7; i >= 0; --i) v = (v << 8) | b[i];
+    return int64_t(v);
+  };
+  auto text = [&](const char* what) {
+    const uint32_t n = u32(what);
+    if (n > size - std::min(size, at)) corrupt(std::string("impossible length of ") + what);
+    std::string s(n, '\0');
+    if (n) bytes(s.data(), n, what);
+    return s;
+  };
+  auto skip = [&](uint64_t n, const char* what) {
+    if (at + n > size) corrupt(std::string("the file ends inside ") + what);
+    in.seekg(std::streamoff(n), std::ios::cur);
+    at += n;
+  };
+  skip(8, "the magic number");
+  const uint32_t version = u32("the file version");
+  if (version < 222 || version > 300) return;  // older layouts: leave it to OpenVDB
+  skip(8, "the library version");
+  char offsets = 0;
+  bytes(&offsets, 1, "the header");
+  skip(36, "the file UUID");
+  const uint32_t metadata = u32("the file metadata count");
+  if (metadata > size) corrupt("impossible file metadata count");
+  for (uint32_t i = 0; i < metadata; ++i) {
+    text("a metadata name");
+    text("a metadata type");
+    skip(u32("a metadata size"), "a metadata value");
+  }
+  if (!offsets) return;
+  const uint32_t grids = u32("the grid count");
+  if (grids > size) corrupt("impossible grid count");
+  for (uint32_t i = 0; i < grids; ++i) {
+    const std::string name = one_line(text("a grid name"));
+    text("a grid type");
+    text("a grid's instance parent");
+    const int64_t grid_pos = i64("a grid offset"), block_pos = i64("a grid offset"), end_pos = i64("a grid offset");
+    if (grid_pos < int64_t(at) || block_pos < grid_pos || end_pos < block_pos)
+      corrupt("grid '" + name + "' has inconsistent offsets");
+    if (uint64_t(end_pos) > size)
+      fail(path, "truncated OpenVDB file: grid '" + name + "' ends at byte " + std::to_string(end_pos) +
+                     " but the file has only " + std::to_string(size) + " bytes");
+    in.seekg(end_pos);
+    at = uint64_t(end_pos);
+  }
 }
 
 enum class GridKind { scalar, vec3, points, other };
@@ -328,6 +413,9 @@ nlohmann::json describe_vdb(const std::string& path) {
         e["active_bbox"] = {{b.min()[0], b.min()[1], b.min()[2]}, {b.max()[0], b.max()[1], b.max()[2]}};
       const openvdb::Vec3d v = g->voxelSize();
       e["voxel_size"] = {v[0], v[1], v[2]};
+      const openvdb::Vec3d o = g->transform().indexToWorld(openvdb::Coord(0, 0, 0));
+      e["index_origin"] = {o[0], o[1], o[2]};  // world position of index (0,0,0)
+      e["linear_transform"] = g->transform().isLinear();
       e["background"] = background_json(*g);
       e["saved_as_half"] = g->saveFloatAsHalf();
       const GridKind kind = kind_of(*g);
