@@ -27,23 +27,13 @@ uint64_t scan_volume_for_active_cells(const Volume& volume, double q, const Acti
   };
   dispatch_voxel_type(volume.type(), [&](auto tag) {
     using T = decltype(tag);
-    for (uint64_t b = 0; b < grid.brick_count(); ++b) {
-      const BrickView view = volume.brick(b);
-      const BrickCells<T> bc(view);
-      const auto o = view.origin;
-      const uint64_t x1 = std::min<uint64_t>(o[0] + grid.edge, cells[0]);
-      const uint64_t y1 = std::min<uint64_t>(o[1] + grid.edge, cells[1]);
-      const uint64_t z1 = std::min<uint64_t>(o[2] + grid.edge, cells[2]);
-      for (uint64_t z = o[2]; z < z1; ++z)
-        for (uint64_t y = o[1]; y < y1; ++y)
-          for (uint64_t x = o[0]; x < x1; ++x) {
-            const CellRange<T> r = bc.cell(x - o[0], y - o[1], z - o[2]);
-            if (double(r.min) <= q && q <= double(r.max)) {
-              batch.push_back({uint32_t(x), uint32_t(y), uint32_t(z)});
-              if (batch.size() == 4096) flush();
-            }
-          }
-    }
+    for (uint64_t b = 0; b < grid.brick_count(); ++b)
+      for_each_owned_cell<T>(volume.brick(b), grid.edge, cells, [&](uint64_t x, uint64_t y, uint64_t z, CellRange<T> r) {
+        if (double(r.min) <= q && q <= double(r.max)) {
+          batch.push_back({uint32_t(x), uint32_t(y), uint32_t(z)});
+          if (batch.size() == 4096) flush();
+        }
+      });
   });
   flush();
   return total;
@@ -60,20 +50,11 @@ CellRangeTable::CellRangeTable(const Volume& volume) : type_(volume.type()), cel
     T* mn = reinterpret_cast<T*>(minimum_.data());
     T* mx = reinterpret_cast<T*>(maximum_.data());
     tbb::parallel_for(uint64_t(0), grid.brick_count(), [&](uint64_t b) {
-      const BrickView view = volume.brick(b);
-      const BrickCells<T> bc(view);
-      const auto o = view.origin;
-      const uint64_t x1 = std::min<uint64_t>(o[0] + grid.edge, cells_[0]);
-      const uint64_t y1 = std::min<uint64_t>(o[1] + grid.edge, cells_[1]);
-      const uint64_t z1 = std::min<uint64_t>(o[2] + grid.edge, cells_[2]);
-      for (uint64_t z = o[2]; z < z1; ++z)
-        for (uint64_t y = o[1]; y < y1; ++y)
-          for (uint64_t x = o[0]; x < x1; ++x) {
-            const CellRange<T> r = bc.cell(x - o[0], y - o[1], z - o[2]);
-            const uint64_t i = (z * cells_[1] + y) * cells_[0] + x;
-            mn[i] = r.min;
-            mx[i] = r.max;
-          }
+      for_each_owned_cell<T>(volume.brick(b), grid.edge, cells_, [&](uint64_t x, uint64_t y, uint64_t z, CellRange<T> r) {
+        const uint64_t i = (z * cells_[1] + y) * cells_[0] + x;
+        mn[i] = r.min;
+        mx[i] = r.max;
+      });
     });
   });
 }

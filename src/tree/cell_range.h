@@ -34,6 +34,20 @@ struct BrickCells {
   }
 };
 
+// Calls f(x, y, z, range) for every cell a brick owns (cells [b*E, b*E+E) per axis, clipped to
+// the volume's `cells`), in z, y, x order.
+template <typename T, typename F>
+inline void for_each_owned_cell(const BrickView& view, uint32_t edge, const Dims& cells, F&& f) {
+  const BrickCells<T> bc(view);
+  const auto o = view.origin;
+  const uint64_t x1 = std::min<uint64_t>(o[0] + edge, cells[0]);
+  const uint64_t y1 = std::min<uint64_t>(o[1] + edge, cells[1]);
+  const uint64_t z1 = std::min<uint64_t>(o[2] + edge, cells[2]);
+  for (uint64_t z = o[2]; z < z1; ++z)
+    for (uint64_t y = o[1]; y < y1; ++y)
+      for (uint64_t x = o[0]; x < x1; ++x) f(x, y, z, bc.cell(x - o[0], y - o[1], z - o[2]));
+}
+
 // The (up to) eight cells of group (gx, gy, gz) from the 3x3x3 voxel block they share.
 // Cell k of a group is (2gx + (k & 1), 2gy + ((k >> 1) & 1), 2gz + (k >> 2)); `valid` has bit k set
 // when that cell exists (groups at the far faces may be partial).
