@@ -382,6 +382,30 @@ TEST(Hdf5Import, EveryTypeInBothByteOrders) {
       }
 }
 
+TEST(Hdf5Import, HalfFloatWidensToF32) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("half.h5");
+  std::vector<float> data(3 * 4 * 5);
+  for (size_t i = 0; i < data.size(); ++i) data[i] = float(int(i) - 30) * 0.25f;  // exact in half
+  {
+    Id half{H5Tcopy(H5T_IEEE_F32LE), H5Tclose};
+    H5Tset_fields(half, 15, 10, 5, 0, 10);
+    H5Tset_precision(half, 16);
+    H5Tset_size(half, 2);
+    H5Tset_ebias(half, 15);
+    Id file{create_file(in), H5Fclose};
+    Id d{write_dataset(file, "/h", half, H5T_NATIVE_FLOAT, {3, 4, 5}, data.data(), {{3, 2, 5}, true}), H5Dclose};
+  }
+  ImportStatistics stats;
+  ImportOptions o = dataset_options("/h");
+  o.statistics = &stats;
+  import_hdf5(in, dir.path("h.vol"), o);
+  Volume v(dir.path("h.vol"));
+  EXPECT_EQ(v.type(), VoxelType::f32);
+  EXPECT_EQ(stats.source_type, "f16 little-endian");
+  expect_volume_equals(v, std::vector<double>(data.begin(), data.end()), {3, 4, 5}, false);
+}
+
 TEST(Hdf5Import, SixtyFourBitBeyondExactIsRefused) {
   ScratchDirectory dir;
   const std::string in = dir.path("labels.h5");

@@ -11,6 +11,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <random>
 #include <string>
 #include <vector>
@@ -508,6 +509,24 @@ TEST(OpenVdbImport, ConstantGrid) {
   Volume q(dir.path("u8.vol"));
   // The tree holds 2.5 and the background 0; both must come back exactly.
   expect_matches_grid(q, *grid, openvdb::Coord(0, 0, 0), 1e-12);
+}
+
+TEST(OpenVdbImport, NonFiniteValuesAreRefused) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("nan.vdb"), out = dir.path("nan.vol");
+  auto grid = openvdb::FloatGrid::create(0.0f);
+  grid->setName("broken");
+  grid->tree().setValue(openvdb::Coord(0, 0, 0), 1.0f);
+  grid->tree().setValue(openvdb::Coord(3, 4, 5), std::numeric_limits<float>::quiet_NaN());
+  write_grids(in, {grid});
+  std::string m = expect_refusal(in, out, {});
+  EXPECT_NE(m.find("'broken'"), std::string::npos) << m;
+  EXPECT_NE(m.find("(3, 4, 5)"), std::string::npos) << m;
+  ImportOptions o;
+  o.type = VoxelType::u8;  // the value range is not finite either
+  m = expect_refusal(in, out, o);
+  EXPECT_NE(m.find("--range"), std::string::npos) << m;
+  EXPECT_EQ(entries(dir.root()), std::vector<std::string>{"nan.vdb"});
 }
 
 TEST(OpenVdbImport, EmptyGridIsRefusedUnlessABoxIsGiven) {

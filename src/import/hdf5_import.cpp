@@ -11,6 +11,8 @@
 // Types (lossless where possible): u8 -> u8; i8 -> i16; u16 -> u16; i16 -> i16;
 // u32, i32 -> f64 (exact); u64, i64 -> f64 when every value has |v| <= 2^53 (else refused, naming the
 // first value that is not exact); f16, f32 -> f32; f64 -> f64; wider floats -> f64 (rounded).
+// NaN/Inf, strings, compounds, enums and other classes are refused; --type is refused (the output
+// type always follows the dataset).
 //
 // Spacing: --spacing, else the first of element_size_um, resolution, gridSpacing found on the dataset
 // or its parent groups (values per dataset axis, mapped to x,y,z with the axis order). Origin: the
@@ -19,7 +21,10 @@
 // Memory. The window holds E + T planes of the slowest spatial axis (E = brick edge, T = planes per
 // read, a multiple of the chunk extent so each chunk is decompressed once) over a column of brick
 // rows along y; when even one full-width column does not fit the budget, columns narrow to fewer
-// brick rows (chunks on a column border are then read twice).
+// brick rows (chunks on a column border are then read twice). HDF5 keeps a one-chunk cache (so
+// each chunk is one pread) plus its conversion buffer; both count against the budget. Unfiltered
+// chunked datasets whose chunk layers exceed the budget fall back to plane-wise reads, no cache.
+// Bricks are cut from the window in parallel and written with VolumeWriter::write_brick.
 #include <hdf5.h>
 #include <tbb/parallel_for.h>
 

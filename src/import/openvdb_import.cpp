@@ -229,6 +229,7 @@ std::array<double, 2> tree_value_range(const GridT& grid) {
   }
   for (auto it = grid.tree().cbeginValueAll(); it; ++it) {
     const double v = to_double(*it);
+    if (!std::isfinite(v)) return {v, v};
     lo = v < lo ? v : lo;
     hi = v > hi ? v : hi;
   }
@@ -338,7 +339,16 @@ void convert_grid(const GridT& grid, const GridImport& job) {
       dispatch_voxel_type(d.type, [&](auto tag) {
         using Out = decltype(tag);
         Out* target = reinterpret_cast<Out*>(out.data() + i * brick_voxels_max * out_size);
-        for (uint64_t k = 0; k < voxels; ++k) store_value<Out>(to_double(source[k]), conversion, target + k);
+        for (uint64_t k = 0; k < voxels; ++k) {
+          const double value = to_double(source[k]);
+          if (!std::isfinite(value)) {
+            const openvdb::Coord at = lo + openvdb::Coord(int(k % e[0]), int(k / e[0] % e[1]), int(k / (uint64_t(e[0]) * e[1])));
+            fail(job.input, "grid '" + job.name + "' holds " + std::to_string(value) + " at index (" +
+                                std::to_string(at[0]) + ", " + std::to_string(at[1]) + ", " + std::to_string(at[2]) +
+                                "): NaN and Inf voxels are refused");
+          }
+          store_value<Out>(value, conversion, target + k);
+        }
       });
     });
     for (uint64_t i = 0; i < n; ++i) {

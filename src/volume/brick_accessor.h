@@ -30,7 +30,7 @@ class BrickAccessor {
   }
 
  private:
-  static constexpr size_t kSlots = 32;
+  static constexpr size_t kSlots = 256;
   const Volume* volume_;
   std::array<uint64_t, kSlots> keys_;
   std::array<BrickView, kSlots> views_;
