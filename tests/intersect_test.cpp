@@ -253,7 +253,9 @@ TEST(Intersect, NeverMoreThanThreeRootsNorAHang) {
       for (int i = 0; i < n; ++i) {
         ASSERT_GE(r[i], 0.0);
         ASSERT_LT(r[i], 1.7);
-        if (i) ASSERT_GT(r[i], r[i - 1]);
+        if (i) {
+          ASSERT_GT(r[i], r[i - 1]);
+        }
       }
     }
   }
