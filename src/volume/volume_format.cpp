@@ -24,17 +24,6 @@ std::array<uint64_t, 3> BrickGrid::coords(uint64_t index) const {
   return {index % counts[0], (index / counts[0]) % counts[1], index / (counts[0] * counts[1])};
 }
 
-std::array<uint32_t, 3> BrickGrid::extent(uint64_t bx, uint64_t by, uint64_t bz) const {
-  const uint64_t b[3] = {bx, by, bz};
-  std::array<uint32_t, 3> e;
-  for (int a = 0; a < 3; ++a) {
-    const uint64_t start = b[a] * edge;
-    const uint64_t remaining = dims[a] - start;
-    e[a] = static_cast<uint32_t>(remaining < uint64_t(edge) + 1 ? remaining : uint64_t(edge) + 1);
-  }
-  return e;
-}
-
 uint64_t BrickGrid::brick_voxels(uint64_t index) const {
   const auto c = coords(index);
   const auto e = extent(c[0], c[1], c[2]);

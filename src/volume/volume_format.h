@@ -71,7 +71,15 @@ struct BrickGrid {
   std::array<uint64_t, 3> origin(uint64_t bx, uint64_t by, uint64_t bz) const {
     return {bx * edge, by * edge, bz * edge};
   }
-  std::array<uint32_t, 3> extent(uint64_t bx, uint64_t by, uint64_t bz) const;
+  std::array<uint32_t, 3> extent(uint64_t bx, uint64_t by, uint64_t bz) const {
+    const uint64_t b[3] = {bx, by, bz};
+    std::array<uint32_t, 3> e;
+    for (int a = 0; a < 3; ++a) {
+      const uint64_t remaining = dims[a] - (b[a] << shift);
+      e[a] = static_cast<uint32_t>(remaining < uint64_t(edge) + 1 ? remaining : uint64_t(edge) + 1);
+    }
+    return e;
+  }
   uint64_t brick_voxels(uint64_t index) const;
   // The brick a voxel or cell coordinate is read from along one axis.
   uint64_t brick_of(int axis, uint64_t coordinate) const {
