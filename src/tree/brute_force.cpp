@@ -4,6 +4,8 @@
 
 #include <tbb/parallel_for.h>
 
+#include <emmintrin.h>
+
 #include <bit>
 #include <cmath>
 #include <cstring>
@@ -80,6 +82,15 @@ void bounds(double q, T& low_bound, T& high_bound, bool& possible) {
   }
 }
 
+// Active-cell mask of 16 cells at a time with SSE2 (part of every x86-64), for u8 tables.
+inline uint32_t active_mask16(const uint8_t* mn, const uint8_t* mx, __m128i lo, __m128i hi) {
+  const __m128i a = _mm_loadu_si128(reinterpret_cast<const __m128i*>(mn));
+  const __m128i b = _mm_loadu_si128(reinterpret_cast<const __m128i*>(mx));
+  const __m128i min_ok = _mm_cmpeq_epi8(_mm_min_epu8(a, lo), a);  // a <= lo
+  const __m128i max_ok = _mm_cmpeq_epi8(_mm_max_epu8(b, hi), b);  // b >= hi
+  return uint32_t(_mm_movemask_epi8(_mm_and_si128(min_ok, max_ok)));
+}
+
 // Scans rows of `row` cells; emit(row_index, x) for each active cell.
 template <typename T, typename Emit>
 uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, uint64_t row, double q, Emit&& emit) {
@@ -92,6 +103,23 @@ uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, uint64_t row, double q
     const T* a = mn + r * row;
     const T* b = mx + r * row;
     uint64_t x = 0;
+    if constexpr (std::is_same_v<T, uint8_t>) {
+      if (possible) {
+        const __m128i vlo = _mm_set1_epi8(char(lo)), vhi = _mm_set1_epi8(char(hi));
+        for (; x + 64 <= row; x += 64) {
+          uint64_t mask = uint64_t(active_mask16(a + x, b + x, vlo, vhi)) |
+                          uint64_t(active_mask16(a + x + 16, b + x + 16, vlo, vhi)) << 16 |
+                          uint64_t(active_mask16(a + x + 32, b + x + 32, vlo, vhi)) << 32 |
+                          uint64_t(active_mask16(a + x + 48, b + x + 48, vlo, vhi)) << 48;
+          while (mask) {
+            const int k = std::countr_zero(mask);
+            mask &= mask - 1;
+            ++count;
+            emit(r, x + uint64_t(k));
+          }
+        }
+      }
+    }
     if (possible) {
       for (; x + 64 <= row; x += 64) {
         uint64_t mask = 0;
