@@ -183,6 +183,23 @@ TEST(Render, ImageIsIdenticalForOneAndTwoThreads) {
   EXPECT_EQ(one.depth, two.depth);
 }
 
+TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});
+  Scene scene;
+  scene.volume_path = v;
+  scene.surfaces = {Surface{100, {0.9f, 0.8f, 0.6f}, 1}};
+  CameraSpec c;
+  c.width = c.height = 64;
+  RenderSession session(scene);
+  session.render(c);
+  session.set_surfaces({Surface{140, {0.3f, 0.5f, 0.9f}, 0.5f}});
+  const Image changed = session.render(c).image;
+  scene.surfaces = {Surface{140, {0.3f, 0.5f, 0.9f}, 0.5f}};
+  RenderSession fresh(scene);
+  EXPECT_EQ(changed.rgba, fresh.render(c).image.rgba);
+}
+
 // The depth map's contract: origin + t*dir (camera JSON) lies on the isosurface.
 TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
   ScratchDirectory dir;

@@ -78,13 +78,19 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     s.camera = views[0];
     return s;
   };
+  // One open session, as an interactive user has: the isovalue change is query + layers + a frame.
+  RenderSession session(scene_for({Surface{o.isovalues.empty() ? 0.0 : o.isovalues.back(), {0.9f, 0.8f, 0.6f}, 1.0f}},
+                                  RendererKind::matryoshka));
+  {
+    FrameResult warm;
+    session.render(views[0], warm);
+  }
   for (double q : o.isovalues) {
     const std::vector<Surface> surfaces = {Surface{q, {0.9f, 0.8f, 0.6f}, 1.0f}};
-    // Isovalue change: open, query, build layers, first frame.
     const double change_start = now_seconds();
-    RenderSession session(scene_for(surfaces, RendererKind::matryoshka));
+    session.set_surfaces(surfaces);
     FrameResult first;
-    session.render(views[0], first);
+    session.render(views[1 % views.size()], first);
     const double change = now_seconds() - change_start;
     const Timing m = time_frames(session, views, o.repeats);
     nlohmann::json row = {{"isovalue", q}, {"active_cells", session.active_cells()[0]},

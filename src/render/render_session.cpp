@@ -41,6 +41,13 @@ RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
 
 RenderSession::~RenderSession() = default;
 
+void RenderSession::set_surfaces(std::vector<Surface> surfaces) {
+  if (surfaces.empty()) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
+  if (surfaces.size() > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
+  scene_.surfaces = std::move(surfaces);
+  if (scene_.renderer == RendererKind::matryoshka) prepared_ = false;  // the macrocell grid does not depend on them
+}
+
 void RenderSession::prepare() {
   if (prepared_) return;
   active_cells_.assign(scene_.surfaces.size(), 0);

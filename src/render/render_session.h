@@ -34,6 +34,9 @@ class RenderSession {
   const Volume& volume() const { return *volume_; }
   // Queries each surface's isovalue and fills the layers (Matryoshka) or the macrocells (raycast).
   void prepare();
+  // Changes the isosurfaces of an open session: the volume and tree stay mapped, the next frame
+  // re-queries (what an interactive user pays when moving an isovalue slider).
+  void set_surfaces(std::vector<Surface> surfaces);
   FrameResult render(const CameraSpec& camera);
   // Renders into `result`, reusing its image memory (for orbits and benchmarks).
   void render(const CameraSpec& camera, FrameResult& result);
