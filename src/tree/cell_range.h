@@ -60,13 +60,34 @@ struct GroupCells {
 template <typename T>
 inline void read_group(const BrickView& view, uint64_t lx, uint64_t ly, uint64_t lz, bool has_x1, bool has_y1,
                        bool has_z1, GroupCells<T>& out) {
-  const BrickCells<T> cells(view);
+  // The 3x3x3 voxels the eight cells share (the far plane repeats the near one where a partial
+  // group has no second cell), reduced pairwise along x, then y, then z: 27 loads, not 64.
+  const T* base = reinterpret_cast<const T*>(view.data);
+  const uint64_t row = view.extent[0], slice = uint64_t(view.extent[0]) * view.extent[1];
+  const uint64_t xs[3] = {lx, lx + 1, lx + (has_x1 ? 2 : 1)};
+  const uint64_t ys[3] = {ly, ly + 1, ly + (has_y1 ? 2 : 1)};
+  const uint64_t zs[3] = {lz, lz + 1, lz + (has_z1 ? 2 : 1)};
+  T lo_x[3][3][2], hi_x[3][3][2];
+  for (int k = 0; k < 3; ++k)
+    for (int j = 0; j < 3; ++j) {
+      const T* p = base + zs[k] * slice + ys[j] * row;
+      const T a = p[xs[0]], b = p[xs[1]], c = p[xs[2]];
+      lo_x[k][j][0] = std::min(a, b), hi_x[k][j][0] = std::max(a, b);
+      lo_x[k][j][1] = std::min(b, c), hi_x[k][j][1] = std::max(b, c);
+    }
+  T lo_y[3][2][2], hi_y[3][2][2];
+  for (int k = 0; k < 3; ++k)
+    for (int j = 0; j < 2; ++j)
+      for (int i = 0; i < 2; ++i) {
+        lo_y[k][j][i] = std::min(lo_x[k][j][i], lo_x[k][j + 1][i]);
+        hi_y[k][j][i] = std::max(hi_x[k][j][i], hi_x[k][j + 1][i]);
+      }
   out.valid = 0;
-  for (int k = 0; k < 8; ++k) {
-    const bool dx = k & 1, dy = (k >> 1) & 1, dz = k >> 2;
+  for (int c = 0; c < 8; ++c) {
+    const int dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
     if ((dx && !has_x1) || (dy && !has_y1) || (dz && !has_z1)) continue;
-    out.cells[k] = cells.cell(lx + dx, ly + dy, lz + dz);
-    out.valid |= uint8_t(1u << k);
+    out.cells[c] = {std::min(lo_y[dz][dy][dx], lo_y[dz + 1][dy][dx]), std::max(hi_y[dz][dy][dx], hi_y[dz + 1][dy][dx])};
+    out.valid |= uint8_t(1u << c);
   }
 }
 

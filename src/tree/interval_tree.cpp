@@ -326,12 +326,13 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
         }
       }
     } else {
+      GroupCells<T> g;
+      read_group<T>(b, lx, ly, lz, has[0], has[1], has[2], g);
       for (uint32_t c = 0; c < 8; ++c) {
-        const uint32_t dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
-        if ((dx && !has[0]) || (dy && !has[1]) || (dz && !has[2])) continue;
-        const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
+        if (!(g.valid & (1u << c))) continue;
         ++stats_.cells_tested;
-        if (iso.active(r.min, r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
+        if (iso.active(g.cells[c].min, g.cells[c].max))
+          emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
       }
     }
   }

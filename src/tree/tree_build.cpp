@@ -109,6 +109,7 @@ struct RecordContext {
   TreeGeometry geometry;
   Dims cells;
   bool range_limited = false;
+  bool with_orders = true;  // the counting pass needs codes only
   double range_low = 0, range_high = 0;
 };
 
@@ -120,6 +121,18 @@ void check_in_code_range(const RecordContext& ctx, T mn, T mx) {
   const ValueCodes& c = *ctx.codes;
   if (!(double(mn) >= c.value(0) && double(mx) <= c.value(c.count() - 1)))
     fail(ctx.volume->path(), "voxel values outside the header's value_min..value_max (statistics do not match the voxels)");
+}
+
+// A stable insertion sort for the <= 8 cells of a group: the same order as std::stable_sort,
+// without the temporary buffer it allocates on every call (which dominated ordered builds).
+template <typename Less>
+void stable_sort_small(uint8_t* a, int n, Less less) {
+  for (int i = 1; i < n; ++i) {
+    const uint8_t v = a[i];
+    int j = i;
+    for (; j > 0 && less(v, a[j - 1]); --j) a[j] = a[j - 1];
+    a[j] = v;
+  }
 }
 
 // All records whose cells (or groups) the brick owns, in z, y, x order.
@@ -152,7 +165,7 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
         }
     return;
   }
-  const bool ordered = ctx.variant == TreeVariant::ordered;
+  const bool ordered = ctx.variant == TreeVariant::ordered && ctx.with_orders;
   for (uint64_t z = begin[2]; z < end[2]; z += 2)
     for (uint64_t y = begin[1]; y < end[1]; y += 2)
       for (uint64_t x = begin[0]; x < end[0]; x += 2) {
@@ -176,8 +189,8 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
           uint8_t by_min[8], by_max[8];
           std::copy(index, index + n, by_min);
           std::copy(index, index + n, by_max);
-          std::stable_sort(by_min, by_min + n, [&](uint8_t p, uint8_t q) { return g.cells[p].min < g.cells[q].min; });
-          std::stable_sort(by_max, by_max + n, [&](uint8_t p, uint8_t q) { return g.cells[p].max > g.cells[q].max; });
+          stable_sort_small(by_min, n, [&](uint8_t p, uint8_t q) { return g.cells[p].min < g.cells[q].min; });
+          stable_sort_small(by_max, n, [&](uint8_t p, uint8_t q) { return g.cells[p].max > g.cells[q].max; });
           for (int k = 0, fill = n; k < 8; ++k)
             if (!(g.valid & (1u << k))) by_min[fill] = by_max[fill] = uint8_t(k), ++fill;
           r.order_low = pack_order(by_min);
@@ -251,6 +264,8 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   volume.advise_sequential();
 
   // Pass 1: counts per cursor.
+  RecordContext counting_ctx = ctx;
+  counting_ctx.with_orders = false;
   std::vector<uint64_t> low_counts(map.low_cursors, 0), high_counts(map.high_cursors, 0);
   {
     Progress progress("preprocess: counting", bricks);
@@ -264,7 +279,7 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
     tbb::parallel_for(tbb::blocked_range<uint64_t>(0, bricks, 1), [&](const tbb::blocked_range<uint64_t>& range) {
       Local& local = locals.local();
       for (uint64_t brick = range.begin(); brick < range.end(); ++brick) {
-        records_for_brick(ctx, brick, local.records);
+        records_for_brick(counting_ctx, brick, local.records);
         for (const Record& r : local.records) {
           uint32_t node;
           uint64_t lc, hc;
@@ -394,7 +409,9 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
 
   // Scatter passes: a window of entry positions per pass, sized to the memory budget.
   const uint64_t per_entry = 2 * ref_bytes + (ordered ? 2 * kOrderBytes : 0);
-  const uint64_t fixed = (map.low_cursors + map.high_cursors) * 16 + (64ull << 20);
+  // The cursor copies plus a reserve for everything else (pipeline batches, buffers); the reserve
+  // is capped at an eighth of the budget so small budgets still get usable windows.
+  const uint64_t fixed = (map.low_cursors + map.high_cursors) * 16 + std::min<uint64_t>(64ull << 20, report.memory_budget / 8);
   const uint64_t window_budget = report.memory_budget > fixed + (64 << 10) ? report.memory_budget - fixed : (64 << 10);
   const uint64_t window = std::max<uint64_t>(1024, window_budget / per_entry);
   const uint64_t passes = std::max<uint64_t>(1, (records + window - 1) / window);
