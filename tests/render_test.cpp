@@ -288,7 +288,7 @@ TEST(Render, ExtremeSpacingZoomAndImageSizes) {
     const Comparison cmp = compare(m.render(small).image, r.render(small).image);
     EXPECT_LE(cmp.over_one, 0u) << "cells much smaller than a pixel";
     CameraSpec zoomed = c;
-    zoomed.zoom = 60;  // a cell covers many pixels
+    zoomed.zoom = 200;  // the image shows half a cell: one cell is larger than the image
     scene.renderer = RendererKind::matryoshka;
     RenderSession mz(scene);
     const Comparison z = compare(mz.render(zoomed).image, r.render(zoomed).image);

@@ -1,8 +1,9 @@
-// bench trees, bench render.
+// bench trees, bench accuracy, bench render, bench scale.
 #include <cstdio>
 
 #include "bench/accuracy_bench.h"
 #include "bench/render_bench.h"
+#include "bench/scale_bench.h"
 #include "bench/tree_bench.h"
 #include "commands.h"
 #include "core/error.h"
@@ -64,6 +65,29 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     commands.add(sub, [o, json, multi] {
       for (const auto& m : *multi) o->multi.push_back(parse_surface(m));
       const nlohmann::json report = run_render_bench(*o);
+      if (!json->empty()) write_json_file(*json, report);
+      return 0;
+    });
+  }
+  {
+    auto* sub = bench->add_subcommand("scale", "The pipeline at a given size, every step a child process under a memory cap (cgroup)");
+    auto o = std::make_shared<ScaleBenchOptions>();
+    auto json = std::make_shared<std::string>();
+    auto dims = std::make_shared<std::vector<uint64_t>>();
+    sub->add_option("--dims", *dims, "Voxels along x y z (u8)")->expected(3)->required();
+    sub->add_option("--budget", o->budget, "Memory cap of every step in bytes (heap and page cache)")->required();
+    sub->add_option("--field", o->field, "sphere | torus | marschner-lobb | noise")->capture_default_str();
+    sub->add_option("--seed", o->seed, "Seed of the field")->capture_default_str();
+    sub->add_option("--isovalues", o->isovalues, "Isovalues a,b (default: two of the field)")->delimiter(',');
+    sub->add_option("--size", o->size, "Image side")->capture_default_str();
+    sub->add_option("--views", o->views, "Orbit frames per isovalue")->capture_default_str();
+    sub->add_option("--tree-fraction", o->tree_budget_fraction, "preprocess --memory as a fraction of the cap")->capture_default_str();
+    sub->add_option("--threads", o->threads, "Worker threads of each step (0 = all cores)");
+    sub->add_option("--keep", o->keep_directory, "Keep the files in this directory (default: a temporary one, removed)");
+    sub->add_option("--json", *json, "Write the JSON report here");
+    commands.add(sub, [o, json, dims] {
+      o->dims = {(*dims)[0], (*dims)[1], (*dims)[2]};
+      const nlohmann::json report = run_scale_bench(*o);
       if (!json->empty()) write_json_file(*json, report);
       return 0;
     });

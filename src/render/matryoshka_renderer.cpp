@@ -14,6 +14,8 @@ namespace matryoshka {
 namespace {
 
 constexpr uint32_t kTile = 32;
+// Traversal visits rendered per chunk: bounds the frame's buffers (16 bytes a visit, 40 a tile entry).
+constexpr size_t kChunkVisits = size_t(1) << 19;
 
 struct Hull {
   // Convex hull of the projected unit cube, relative to the projection of its (0,0,0) corner.
@@ -74,9 +76,6 @@ void reset_image(Image& image, uint32_t width, uint32_t height) {
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace) {
   reset_image(image, camera.width, camera.height);
-  std::vector<CellVisit>& order = workspace.order;
-  order.clear();
-  layers.traverse(camera.dir, [&](std::span<const CellVisit> batch) { order.insert(order.end(), batch.begin(), batch.end()); });
   const Hull hull = project_unit_cube(camera);
   const Vec3 zero{0, 0, 0};
   const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
@@ -84,78 +83,97 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const uint32_t tiles_x = (camera.width + kTile - 1) / kTile, tiles_y = (camera.height + kTile - 1) / kTile;
   std::vector<std::vector<ProjectedCell>>& tiles = workspace.tiles;
   tiles.resize(uint64_t(tiles_x) * tiles_y);
-  for (auto& t : tiles) t.clear();
+  // Opaque pixels per tile, carried from chunk to chunk.
+  std::vector<uint32_t>& opaque_pixels = workspace.opaque;
+  opaque_pixels.assign(tiles.size(), 0);
+  std::vector<CellVisit>& order = workspace.order;
+  order.clear();
   FrameStats total;
-  const double eps = 1e-9;
-  for (uint32_t v = 0; v < order.size(); ++v) {
-    const CellVisit& c = order[v];
-    const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
-    const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
-    // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
-    const double i_lo = std::ceil(a + hull.min_a - 0.5 - eps), i_hi = std::floor(a + hull.max_a - 0.5 + eps);
-    const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
-    if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
-      ++total.cells_no_pixel;
-      continue;
-    }
-    ProjectedCell p{v, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
-                    int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi)), a, b};
-    for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
-      for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
-        tiles[uint64_t(ty) * tiles_x + tx].push_back(p);
-  }
   tbb::enumerable_thread_specific<FrameStats> local_stats;
-  dispatch_voxel_type(volume.type(), [&](auto tag) {
-    using T = decltype(tag);
-    tbb::parallel_for(uint64_t(0), tiles.size(), [&](uint64_t t) {
-      FrameStats& st = local_stats.local();
-      CellShader<T> shader(volume, camera, scene);
-      const int32_t tx0 = int32_t(t % tiles_x) * kTile, ty0 = int32_t(t / tiles_x) * kTile;
-      const int32_t tx1 = std::min<int32_t>(tx0 + kTile, camera.width) - 1, ty1 = std::min<int32_t>(ty0 + kTile, camera.height) - 1;
-      uint32_t opaque = 0;
-      const uint32_t tile_pixels = uint32_t((tx1 - tx0 + 1) * (ty1 - ty0 + 1));
-      for (const ProjectedCell& p : tiles[t]) {
-        if (opaque == tile_pixels) {
-          ++st.cells_culled;
-          continue;
-        }
-        const int32_t i0 = std::max(p.i0, tx0), i1 = std::min(p.i1, tx1), j0 = std::max(p.j0, ty0), j1 = std::min(p.j1, ty1);
-        // Occlusion test over the bounding box.
-        bool all_opaque = true;
-        for (int32_t j = j0; j <= j1 && all_opaque; ++j)
-          for (int32_t i = i0; i <= i1; ++i)
-            if (image.pixel(i, j)[3] < scene.opaque_threshold) {
-              all_opaque = false;
-              break;
-            }
-        if (all_opaque) {
-          ++st.cells_culled;
-          continue;
-        }
-        const CellVisit& c = order[p.visit];
-        ++st.cells_visited;
-        const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
-        if (!active) continue;
-        for (int32_t j = j0; j <= j1; ++j)
-          for (int32_t i = i0; i <= i1; ++i) {
-            float* rgba = image.pixel(i, j);
-            if (rgba[3] >= scene.opaque_threshold) continue;
-            // Inside the hull (edges counter-clockwise; inclusive so boundary pixels reach the clip).
-            const double pa = i + 0.5 - p.a, pb = j + 0.5 - p.b;
-            bool inside = true;
-            for (int e = 0; e < hull.n && inside; ++e) {
-              const int f = (e + 1) % hull.n;
-              const double cr = (hull.a[f] - hull.a[e]) * (pb - hull.b[e]) - (hull.b[f] - hull.b[e]) * (pa - hull.a[e]);
-              inside = cr >= -1e-9;
-            }
-            if (!inside) continue;
-            double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
-            shader.shade_pixel(active, uint32_t(i), uint32_t(j), rgba, depth, st);
-            if (rgba[3] >= scene.opaque_threshold) ++opaque;
-          }
+  const double eps = 1e-9;
+  // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
+  // every tile (and pixel) sees the same front-to-back sequence as with the whole order at once,
+  // while the order and the tile lists stay bounded by the chunk, not the active cell count.
+  auto render_chunk = [&] {
+    if (order.empty()) return;
+    for (auto& t : tiles) t.clear();
+    for (uint32_t v = 0; v < order.size(); ++v) {
+      const CellVisit& c = order[v];
+      const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
+      const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
+      // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
+      const double i_lo = std::ceil(a + hull.min_a - 0.5 - eps), i_hi = std::floor(a + hull.max_a - 0.5 + eps);
+      const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
+      if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
+        ++total.cells_no_pixel;
+        continue;
       }
+      ProjectedCell p{v, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
+                      int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi)), a, b};
+      for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
+        for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
+          tiles[uint64_t(ty) * tiles_x + tx].push_back(p);
+    }
+    dispatch_voxel_type(volume.type(), [&](auto tag) {
+      using T = decltype(tag);
+      tbb::parallel_for(uint64_t(0), tiles.size(), [&](uint64_t t) {
+        if (tiles[t].empty()) return;
+        FrameStats& st = local_stats.local();
+        CellShader<T> shader(volume, camera, scene);
+        const int32_t tx0 = int32_t(t % tiles_x) * kTile, ty0 = int32_t(t / tiles_x) * kTile;
+        const int32_t tx1 = std::min<int32_t>(tx0 + kTile, camera.width) - 1, ty1 = std::min<int32_t>(ty0 + kTile, camera.height) - 1;
+        uint32_t opaque = opaque_pixels[t];
+        const uint32_t tile_pixels = uint32_t((tx1 - tx0 + 1) * (ty1 - ty0 + 1));
+        for (const ProjectedCell& p : tiles[t]) {
+          if (opaque == tile_pixels) {
+            ++st.cells_culled;
+            continue;
+          }
+          const int32_t i0 = std::max(p.i0, tx0), i1 = std::min(p.i1, tx1), j0 = std::max(p.j0, ty0), j1 = std::min(p.j1, ty1);
+          // Occlusion test over the bounding box.
+          bool all_opaque = true;
+          for (int32_t j = j0; j <= j1 && all_opaque; ++j)
+            for (int32_t i = i0; i <= i1; ++i)
+              if (image.pixel(i, j)[3] < scene.opaque_threshold) {
+                all_opaque = false;
+                break;
+              }
+          if (all_opaque) {
+            ++st.cells_culled;
+            continue;
+          }
+          const CellVisit& c = order[p.visit];
+          ++st.cells_visited;
+          const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
+          if (!active) continue;
+          for (int32_t j = j0; j <= j1; ++j)
+            for (int32_t i = i0; i <= i1; ++i) {
+              float* rgba = image.pixel(i, j);
+              if (rgba[3] >= scene.opaque_threshold) continue;
+              // Inside the hull (edges counter-clockwise; inclusive so boundary pixels reach the clip).
+              const double pa = i + 0.5 - p.a, pb = j + 0.5 - p.b;
+              bool inside = true;
+              for (int e = 0; e < hull.n && inside; ++e) {
+                const int f = (e + 1) % hull.n;
+                const double cr = (hull.a[f] - hull.a[e]) * (pb - hull.b[e]) - (hull.b[f] - hull.b[e]) * (pa - hull.a[e]);
+                inside = cr >= -1e-9;
+              }
+              if (!inside) continue;
+              double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
+              shader.shade_pixel(active, uint32_t(i), uint32_t(j), rgba, depth, st);
+              if (rgba[3] >= scene.opaque_threshold) ++opaque;
+            }
+        }
+        opaque_pixels[t] = opaque;
+      });
     });
+    order.clear();
+  };
+  layers.traverse(camera.dir, [&](std::span<const CellVisit> batch) {
+    order.insert(order.end(), batch.begin(), batch.end());
+    if (order.size() >= kChunkVisits) render_chunk();
   });
+  render_chunk();
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;
 }

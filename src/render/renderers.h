@@ -22,8 +22,9 @@ struct ProjectedCell {
 };
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
-  std::vector<CellVisit> order;
-  std::vector<std::vector<ProjectedCell>> tiles;
+  std::vector<CellVisit> order;                   // one chunk of the traversal
+  std::vector<std::vector<ProjectedCell>> tiles;  // that chunk's cells per screen tile
+  std::vector<uint32_t> opaque;                   // opaque pixels per tile so far
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace);
