@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <fstream>
 #include <random>
 #include <set>
@@ -78,10 +79,16 @@ std::vector<double> probe_values(const Volume& volume) {
 void expect_all_variants_match(const std::string& volume_path, const ScratchDirectory& dir, uint64_t memory = 0) {
   Volume volume(volume_path);
   const CellRangeTable table(volume);
-  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered}) {
+  // The paper's three trees, and compact trees with the default metacells and with the smallest.
+  const std::pair<TreeVariant, uint32_t> configurations[] = {{TreeVariant::normal, 0}, {TreeVariant::grouped, 0},
+                                                             {TreeVariant::ordered, 0}, {TreeVariant::compact, 0},
+                                                             {TreeVariant::compact, kMinMetacellEdge}};
+  for (const auto& [variant, metacell] : configurations) {
+    if (variant == TreeVariant::compact && volume.grid().edge < kMinMetacellEdge) continue;
     const std::string tree_path = dir.path(std::string("t_") + tree_variant_name(variant) + ".tree");
     TreeBuildOptions o;
     o.variant = variant;
+    o.metacell_edge = metacell;
     o.memory_budget = memory;
     build_tree(volume, tree_path, o);
     IntervalTree tree(tree_path);
@@ -92,7 +99,7 @@ void expect_all_variants_match(const std::string& volume_path, const ScratchDire
       });
       std::sort(expected.begin(), expected.end());
       const auto got = collect_tree(tree, volume, q);
-      ASSERT_EQ(got, expected) << volume_path << " " << tree_variant_name(variant) << " q=" << q;
+      ASSERT_EQ(got, expected) << volume_path << " " << tree_variant_name(variant) << " metacell " << metacell << " q=" << q;
     }
   }
 }
@@ -180,14 +187,17 @@ TEST(IntervalTree, ProceduralU8Volumes) {
 
 TEST(IntervalTree, OutOfCoreBuildIsByteIdenticalToInMemory) {
   ScratchDirectory dir;
-  GenerateOptions g;
-  g.field = Field::noise;
-  g.dims = {70, 64, 60};
-  generate_volume(dir.path("n.vol"), g);
-  Volume volume(dir.path("n.vol"));
-  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::ordered}) {
+  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::ordered, TreeVariant::compact}) {
+    // Compact trees have few records: a larger volume and the smallest metacells give them many windows.
+    const bool compact = variant == TreeVariant::compact;
+    GenerateOptions g;
+    g.field = Field::noise;
+    g.dims = compact ? Dims{140, 128, 120} : Dims{70, 64, 60};
+    generate_volume(dir.path("n.vol"), g);
+    Volume volume(dir.path("n.vol"));
     TreeBuildOptions big, small;
     big.variant = small.variant = variant;
+    big.metacell_edge = small.metacell_edge = compact ? kMinMetacellEdge : 0;
     big.memory_budget = 8ull << 30;
     small.memory_budget = 1;  // forces the smallest window: many scatter passes
     const auto a = build_tree(volume, dir.path("a.tree"), big);
@@ -231,7 +241,7 @@ TEST(IntervalTree, PaperCountsOnAneurism) {
   ScratchDirectory dir;
   import_volume(nhdr, dir.path("a.vol"), ImportOptions{});
   Volume volume(dir.path("a.vol"));
-  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered}) {
+  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered, TreeVariant::compact}) {
     TreeBuildOptions o;
     o.variant = variant;
     build_tree(volume, dir.path("a.tree"), o);
@@ -262,7 +272,7 @@ TEST(IntervalTree, SharedDataCountsForEveryIsovalue) {
     Volume volume(dir.path("v.vol"));
     std::ifstream in(counts);
     const auto json = nlohmann::json::parse(in);
-    for (TreeVariant variant : {TreeVariant::normal, TreeVariant::ordered}) {
+    for (TreeVariant variant : {TreeVariant::normal, TreeVariant::ordered, TreeVariant::compact}) {
       TreeBuildOptions o;
       o.variant = variant;
       build_tree(volume, dir.path("v.tree"), o);
@@ -273,11 +283,38 @@ TEST(IntervalTree, SharedDataCountsForEveryIsovalue) {
         uint64_t n = 0;
         tree.query(volume, q, [&](std::span<const ActiveCell> cells) { n += cells.size(); });
         ASSERT_EQ(n, value.get<uint64_t>()) << c.header << " " << tree_variant_name(variant) << " q=" << q;
-        if (++checked > 400 && variant == TreeVariant::normal) break;
+        if (++checked > 400 && variant != TreeVariant::ordered) break;
       }
     }
   }
   if (ran == 0) GTEST_SKIP() << "shared data absent";
+}
+
+// The compact tree's point: far below a byte per cell, and metacells that never straddle bricks.
+TEST(IntervalTree, CompactTreeIsFarBelowAByteAPerCellAndRespectsBricks) {
+  ScratchDirectory dir;
+  GenerateOptions g;
+  g.field = Field::noise;
+  g.dims = {130, 129, 67};
+  g.brick_edge = 32;
+  generate_volume(dir.path("n.vol"), g);
+  Volume volume(dir.path("n.vol"));
+  TreeBuildOptions o;
+  o.variant = TreeVariant::compact;
+  const auto r8 = build_tree(volume, dir.path("c8.tree"), o);
+  EXPECT_EQ(r8.metacell_edge, 8u);
+  EXPECT_EQ(r8.records, 17u * 16 * 9);  // ceil(129/8) x ceil(128/8) x ceil(66/8)
+  EXPECT_LT(double(r8.tree_bytes) / double(r8.cells), 0.1);
+  o.metacell_edge = 64;  // larger than the bricks: clamped to them
+  const auto r32 = build_tree(volume, dir.path("c32.tree"), o);
+  EXPECT_EQ(r32.metacell_edge, 32u);
+  IntervalTree tree(dir.path("c32.tree"));
+  EXPECT_EQ(tree.header().metacell_edge, 32u);
+  const CellRangeTable table(volume);
+  for (double q : {40.0, 127.5, 200.0}) EXPECT_EQ(collect_tree(tree, volume, q).size(), table.count(q)) << q;
+  o.metacell_edge = 6;
+  EXPECT_THROW(build_tree(volume, dir.path("bad.tree"), o), Error);
+  EXPECT_FALSE(std::filesystem::exists(dir.path("bad.tree")));
 }
 
 TEST(IntervalTree, RefusesAMismatchedVolume) {

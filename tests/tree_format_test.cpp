@@ -717,6 +717,19 @@ TEST(TreeFormat, HandBuiltTreeFromTheSpecIsAcceptedAndMatchesTheBuilder) {
   EXPECT_TRUE(read_bytes(dir.path("lib.tree")) == b) << "the builder's bytes differ from the spec's example";
 }
 
+// The reader refuses `path` with an error naming the file and `field`.
+::testing::AssertionResult refuses_naming(const std::string& path, const std::string& field) {
+  try {
+    IntervalTree tree(path);
+  } catch (const Error& e) {
+    const std::string m = e.what();
+    if (m.find(path) != std::string::npos && m.find(field) != std::string::npos) return ::testing::AssertionSuccess();
+    return ::testing::AssertionFailure() << "error does not name " << field << ": " << m;
+  }
+  return ::testing::AssertionFailure() << "accepted";
+}
+#define EXPECT_THAT_THROWS_FIELD(path, field) EXPECT_TRUE(refuses_naming(path, field))
+
 // Headers edited field by field (CRC recomputed so that the field check is what fails).
 TEST(TreeFormat, BadHeaderFieldsGiveClearErrorsNamingTheField) {
   ScratchDirectory dir;
@@ -733,7 +746,8 @@ TEST(TreeFormat, BadHeaderFieldsGiveClearErrorsNamingTheField) {
       {"version 2.0", 8, 2, 2, "'version_major' at byte 8"},
       {"version 0.0", 8, 0, 2, "'version_major' at byte 8"},
       {"variant 0", 16, 0, 4, "'variant' at byte 16"},
-      {"variant 4", 16, 4, 4, "'variant' at byte 16"},
+      {"variant 5", 16, 5, 4, "'variant' at byte 16"},
+      {"compact variant in a minor-0 file", 16, 4, 4, "'version_minor' at byte 10"},
       {"boundary codes for a u8 volume", 28, 1, 4, "'code_mode' at byte 28"},
       {"code mode 2", 28, 2, 4, "'code_mode' at byte 28"},
       {"f32 volume type with integer codes", 24, 4, 4, "'code_mode' at byte 28"},
@@ -764,9 +778,36 @@ TEST(TreeFormat, BadHeaderFieldsGiveClearErrorsNamingTheField) {
       EXPECT_EQ(m.find('\n'), std::string::npos) << c.what << ": " << m;
     }
   }
+  // A minor-1 field outside a compact tree.
+  {
+    std::vector<uint8_t> bad = good;
+    put_le(bad, 10, 1, 2);
+    put_le(bad, 464, 8, 4);
+    reseal_tree_header(bad);
+    write_bytes(dir.path("bad.tree"), bad);
+    EXPECT_THAT_THROWS_FIELD(dir.path("bad.tree"), "'metacell_edge' at byte 464");
+  }
+  // Compact trees: version 1.1, metacell_edge a power of two in 4..64, the rest reserved.
+  {
+    const std::vector<uint8_t> compact = read_bytes(build(vol, dir.path("c.tree"), TreeVariant::compact));
+    EXPECT_EQ(le(compact, 10, 2), 1u);
+    EXPECT_EQ(le(compact, 16, 4), 4u);
+    EXPECT_EQ(le(compact, 464, 4), 4u);  // the default 8, clamped to the volume's 4-cell bricks
+    const Case compact_cases[] = {{"metacell 6", 464, 6, 4, "'metacell_edge' at byte 464"},
+                                  {"metacell 2", 464, 2, 4, "'metacell_edge' at byte 464"},
+                                  {"metacell 128", 464, 128, 4, "'metacell_edge' at byte 464"},
+                                  {"reserved after metacell_edge", 470, 1, 1, "'reserved' at byte 470"}};
+    for (const Case& c : compact_cases) {
+      std::vector<uint8_t> bad = compact;
+      put_le(bad, c.at, c.value, c.bytes);
+      reseal_tree_header(bad);
+      write_bytes(dir.path("bad.tree"), bad);
+      EXPECT_THAT_THROWS_FIELD(dir.path("bad.tree"), c.field) << c.what;
+    }
+  }
   // A newer minor version: reserved bytes are ignored (still CRC-covered), the file opens.
   std::vector<uint8_t> newer = good;
-  put_le(newer, 10, 1, 2);
+  put_le(newer, 10, 2, 2);
   newer[480] = 7;
   newer[123] = 1;
   put_le(newer, 144 + 20, 9, 4);

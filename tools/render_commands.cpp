@@ -37,7 +37,7 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
       uint32_t size = 0, width = 0, height = 0, orbit = 0;
       double zoom = 0;
       int threads = 0;
-      bool json = false, no_shading = false;
+      bool json = false, no_shading = false, no_layer_culling = false;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("volume", args->volume, "Volume file (or give --scene)");
@@ -54,6 +54,8 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--renderer", args->renderer, "matryoshka | reference | raycast");
     sub->add_option("--background", args->background, "r,g,b,a in [0,1]");
     sub->add_flag("--no-shading", args->no_shading, "Flat colours; no gradients computed");
+    sub->add_flag("--no-layer-culling", args->no_layer_culling,
+                  "Traverse every layer even when the pixels under an inner layer are already opaque (for measuring)");
     sub->add_option("--method", args->method, "Intersection: exact (default) | marmitt | neubauer | linear | march");
     sub->add_option("--march-step", args->march_step, "Step of --method march, in cell widths (default 0.25)");
     sub->add_option("-o,--output", args->output, "PNG to write")->capture_default_str();
@@ -103,6 +105,7 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
         job.scene.background = {float(v[0]), float(v[1]), float(v[2]), float(v[3])};
       }
       if (args->no_shading) job.scene.shading.enabled = false;
+      if (args->no_layer_culling) job.scene.layer_culling = false;
       if (!args->method.empty() && !parse_intersection_method(args->method, job.scene.method))
         throw Error("--method takes exact, marmitt, neubauer, linear or march", 2);
       if (args->march_step > 0) job.scene.march_step = args->march_step;

@@ -18,13 +18,18 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       std::string volume, output, tree = "ordered";
       uint64_t memory = 0;
       int threads = 0;
+      uint32_t metacell = 0;
       std::vector<double> range;
       bool json = false;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("volume", args->volume, "Volume file")->required();
     sub->add_option("-o,--output", args->output, "Tree file to write")->required();
-    sub->add_option("--tree", args->tree, "normal | grouped | ordered")->capture_default_str();
+    sub->add_option("--tree", args->tree,
+                    "normal | grouped | ordered (the paper's three) | compact (metacells: far below a byte per cell, for huge volumes)")
+        ->capture_default_str();
+    sub->add_option("--metacell", args->metacell,
+                    "compact: cells per metacell edge, a power of two 4..64, at most the brick edge (default 8)");
     sub->add_option("--memory", args->memory, "Memory budget in bytes (default: a quarter of RAM)");
     sub->add_option("--threads", args->threads, "Worker threads (0 = all cores)");
     sub->add_option("--range", args->range, "Keep only cells that can be active for isovalues in LO HI")->expected(2);
@@ -32,7 +37,9 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
     commands.add(sub, [args] {
       TreeBuildOptions o;
       if (!parse_tree_variant(args->tree, o.variant))
-        throw Error("unknown tree '" + args->tree + "': expected normal, grouped or ordered", 2);
+        throw Error("unknown tree '" + args->tree + "': expected normal, grouped, ordered or compact", 2);
+      if (args->metacell && o.variant != TreeVariant::compact) throw Error("--metacell applies to --tree compact only", 2);
+      o.metacell_edge = args->metacell;
       o.memory_budget = args->memory;
       o.threads = args->threads;
       if (!args->range.empty()) {

@@ -25,6 +25,7 @@
 #include "core/memory_cap.h"
 #include "core/resource_usage.h"
 #include "generate/procedural.h"
+#include "tree/tree_format.h"
 
 namespace matryoshka {
 
@@ -203,6 +204,9 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
   const std::vector<double> isovalues = o.isovalues.empty() ? default_isovalues(*field) : o.isovalues;
   for (double q : isovalues)
     if (!(q >= 0 && q <= 255)) throw Error("bench scale: isovalue " + number_text(q) + " is outside the u8 range 0..255", 2);
+  TreeVariant variant;
+  if (!parse_tree_variant(o.tree, variant))
+    throw Error("bench scale: unknown tree '" + o.tree + "': expected normal, grouped, ordered or compact", 2);
   const std::string exe = o.executable.empty() ? self_executable() : o.executable;
   const uint64_t tree_budget = uint64_t(double(o.budget) * o.tree_budget_fraction);
 
@@ -290,7 +294,7 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
 
   // 2. preprocess
   if (pipeline_ok) {
-    std::vector<std::string> a{"preprocess", volume, "-o", tree, "--tree", "ordered", "--memory", std::to_string(tree_budget), "--json"};
+    std::vector<std::string> a{"preprocess", volume, "-o", tree, "--tree", o.tree, "--memory", std::to_string(tree_budget), "--json"};
     a.insert(a.end(), thread_args.begin(), thread_args.end());
     [[maybe_unused]] const auto [p_capped, p] = run_step(
         Step{"preprocess", a, {volume}, {tree}, true},
@@ -380,6 +384,7 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
                            {"cells", cells},
                            {"budget", o.budget},
                            {"tree_memory_budget", tree_budget},
+                           {"tree", o.tree},
                            {"isovalues", isovalues},
                            {"size", o.size},
                            {"views", o.views},
@@ -393,10 +398,10 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
                            {"disk_bytes", total_disk}};
   if (!cap_available) report["why_uncapped"] = why;
   if (o.print_table) {
-    std::printf("bench scale: %llux%llux%llu u8 %s (%s MB), cap %s MiB per step%s, preprocess --memory %s MiB\n%s",
+    std::printf("bench scale: %llux%llux%llu u8 %s (%s MB), cap %s MiB per step%s, %s tree, preprocess --memory %s MiB\n%s",
                 (unsigned long long)o.dims[0], (unsigned long long)o.dims[1], (unsigned long long)o.dims[2], o.field.c_str(),
                 mb(voxels).c_str(), mib(o.budget).c_str(), cap_available ? "" : " (NOT ENFORCED: no cgroup)",
-                mib(tree_budget).c_str(), table.str().c_str());
+                o.tree.c_str(), mib(tree_budget).c_str(), table.str().c_str());
     for (const auto& img : images)
       std::printf("isovalue %s: png %s, depth %s vs the uncapped render\n", number_text(img["isovalue"].get<double>()).c_str(),
                   img["png_identical"].get<bool>() ? "identical" : "DIFFERENT",

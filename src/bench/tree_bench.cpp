@@ -73,7 +73,8 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
       table.add({"", "", "volume scan (baseline)", "0", "0", "-", "-", std::to_string(subset.size()) + " of " + std::to_string(isovalues.size()),
                  format_number(projected, 4) + " (projected)", "8 reads/cell", format_number(table_total / projected, 3) + "x"});
     }
-    for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered}) {
+    // The paper's three trees, then the compact index (metacells of 8^3 cells) beyond it.
+    for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered, TreeVariant::compact}) {
       const std::string tree_path =
           (std::filesystem::path(options.scratch_directory) / (std::filesystem::path(path).stem().string() + "." +
                                                                 tree_variant_name(variant) + ".tree")).string();

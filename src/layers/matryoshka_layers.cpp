@@ -70,6 +70,38 @@ void MatryoshkaLayers::finish() {
     p.erase(std::unique(p.begin(), p.end()), p.end());
     p.shrink_to_fit();
   });
+  // Bounding boxes of each plane's cells, then of each layer, then of every layer from l inwards:
+  // what the renderer's layer-level occlusion test projects (far tighter than the layer's box
+  // when the surface does not fill the volume).
+  std::vector<CellBox> plane_boxes(planes_.size());
+  tbb::parallel_for(size_t(0), planes_.size(), [&](size_t i) {
+    const auto& keys = planes_[i];
+    if (keys.empty()) return;
+    const uint64_t l = i / 6;
+    const int plane = int(i % 6), orientation = plane / 2;
+    const int outer_axis = kOuterAxis[orientation], inner_axis = kInnerAxis[orientation];
+    CellBox& b = plane_boxes[i];
+    const uint32_t fixed = (plane & 1) ? uint32_t(cells_[orientation] - 1 - l) : uint32_t(l);
+    b.low[orientation] = b.high[orientation] = fixed;
+    b.low[outer_axis] = uint32_t(keys.front() >> (kSurfaceBits + kInnerBits));
+    b.high[outer_axis] = uint32_t(keys.back() >> (kSurfaceBits + kInnerBits));
+    uint32_t lo = UINT32_MAX, hi = 0;
+    for (uint64_t k : keys) {
+      const uint32_t inner = uint32_t((k >> kSurfaceBits) & kInnerMask);
+      lo = std::min(lo, inner), hi = std::max(hi, inner);
+    }
+    b.low[inner_axis] = lo;
+    b.high[inner_axis] = hi;
+  });
+  inner_boxes_.assign(layers_ + 1, CellBox{});
+  inner_entries_.assign(layers_ + 1, 0);
+  for (uint64_t l = layers_; l-- > 0;) {
+    CellBox b = inner_boxes_[l + 1];
+    uint64_t n = inner_entries_[l + 1];
+    for (int p = 0; p < 6; ++p) b.merge(plane_boxes[l * 6 + p]), n += planes_[l * 6 + p].size();
+    inner_boxes_[l] = b;
+    inner_entries_[l] = n;
+  }
   finished_ = true;
 }
 
@@ -142,7 +174,12 @@ void MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, std::vector<Ce
   }
 }
 
-void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit) const {
+uint64_t MatryoshkaLayers::entries_from(uint64_t first) const {
+  return inner_entries_[std::min(first, layers_)];
+}
+
+uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
+                                    const std::function<bool(uint64_t layer)>& enter) const {
   if (!finished_) throw Error("internal: layers traversed before finish()");
   const int near_x = d.x >= 0 ? kPlaneXLow : kPlaneXHigh, far_x = near_x ^ 1;
   const int near_y = d.y >= 0 ? kPlaneYLow : kPlaneYHigh, far_y = near_y ^ 1;
@@ -152,19 +189,28 @@ void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const
     if (!batch.empty()) visit(std::span<const CellVisit>(batch.data(), batch.size()));
     batch.clear();
   };
+  uint64_t inner_end = layers_;
   for (uint64_t l = 0; l < layers_; ++l) {
+    if (enter) {
+      flush();
+      if (!enter(l)) {
+        inner_end = l;
+        break;
+      }
+    }
     visit_plane(l, near_x, d, batch);
     visit_plane(l, near_y, d, batch);
     visit_plane(l, near_z, d, batch);
     if (batch.size() > 8192) flush();
   }
-  for (uint64_t l = layers_; l-- > 0;) {
+  for (uint64_t l = inner_end; l-- > 0;) {
     visit_plane(l, far_z, d, batch);
     visit_plane(l, far_y, d, batch);
     visit_plane(l, far_x, d, batch);
     if (batch.size() > 8192) flush();
   }
   flush();
+  return inner_end;
 }
 
 }  // namespace matryoshka

@@ -3,6 +3,7 @@
 // grid; within a layer the X planes take a cell first, then Y, then Z. Each cell is stored once
 // per surface as one 64-bit key, so the structure costs 8 bytes per active cell.
 #pragma once
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <functional>
@@ -21,6 +22,16 @@ enum PlaneId : int { kPlaneXLow = 0, kPlaneXHigh, kPlaneYLow, kPlaneYHigh, kPlan
 struct CellVisit {
   uint32_t x, y, z;
   uint32_t surfaces;
+};
+
+// Cells [low, high] per axis; empty when low > high on an axis.
+struct CellBox {
+  std::array<uint32_t, 3> low{UINT32_MAX, UINT32_MAX, UINT32_MAX}, high{0, 0, 0};
+  bool empty() const { return low[0] > high[0]; }
+  void merge(const CellBox& o) {
+    if (o.empty()) return;
+    for (int a = 0; a < 3; ++a) low[a] = std::min(low[a], o.low[a]), high[a] = std::max(high[a], o.high[a]);
+  }
 };
 
 class MatryoshkaLayers {
@@ -45,8 +56,18 @@ class MatryoshkaLayers {
   // (index space): near planes of each layer from the outside in, then far planes from the inside
   // out; in each plane cells are ordered along the direction on both in-plane axes. Cells active
   // for several surfaces come as one visit.
-  void traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit) const;
-  // The same, restricted to layers [first, last) for the near and far passes (for layer culling).
+  //
+  // Layer-level occlusion (the paper's future work): when `enter` is given it is called before
+  // the near planes of each layer l, after every earlier visit has been delivered; returning false
+  // skips layer l and everything inside it (their near and far planes), because all of it lies in
+  // layer l's box. Returns the first skipped layer (layer_count() when none was).
+  uint64_t traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
+                    const std::function<bool(uint64_t layer)>& enter = {}) const;
+  // (cell, surface) entries of layers [first, layer_count()) (after finish()): what skipping from
+  // `first` leaves out.
+  uint64_t entries_from(uint64_t first) const;
+  // Bounding box of the cells of layers [first, layer_count()) (after finish()).
+  const CellBox& inner_box(uint64_t first) const { return inner_boxes_[std::min(first, layers_)]; }
   static uint64_t layer_of(const ActiveCell& c, const Dims& cells);
   static int plane_of(const ActiveCell& c, const Dims& cells, uint64_t layer);
 
@@ -57,6 +78,8 @@ class MatryoshkaLayers {
   Dims cells_;
   uint64_t layers_ = 0;
   std::vector<std::vector<uint64_t>> planes_;  // layer * 6 + plane
+  std::vector<CellBox> inner_boxes_;           // per layer l: the box of layers l and inward
+  std::vector<uint64_t> inner_entries_;        // per layer l: entries of layers l and inward
   bool finished_ = false;
 };
 

@@ -23,7 +23,11 @@ struct FrameStats {
   uint64_t cells_no_pixel = 0;       // rejected: covers no pixel centre
   uint64_t pixels_intersected = 0;   // ray-cell intersections solved
   uint64_t hits = 0;                 // isosurface crossings composited
+  uint64_t layers_skipped = 0;       // inner layers left out whole: their box was already opaque
+  uint64_t entries_skipped = 0;      // (cell, surface) entries in those layers, never projected
   void add(const FrameStats& o) {
+    layers_skipped += o.layers_skipped;
+    entries_skipped += o.entries_skipped;
     cells_visited += o.cells_visited;
     cells_culled += o.cells_culled;
     cells_no_pixel += o.cells_no_pixel;

@@ -16,6 +16,10 @@ namespace {
 constexpr uint32_t kTile = 32;
 // Traversal visits rendered per chunk: bounds the frame's buffers (16 bytes a visit, 40 a tile entry).
 constexpr size_t kChunkVisits = size_t(1) << 19;
+// Pending visits drawn before a layer-culling test, so the test sees a current opacity buffer
+// (a smaller value tests more often and costs a tile pass each time).
+constexpr size_t kCullingFlushVisits = size_t(1) << 13;
+constexpr uint64_t kCullingMinimumEntries = 2048;
 
 struct Hull {
   // Convex hull of the projected unit cube, relative to the projection of its (0,0,0) corner.
@@ -169,10 +173,64 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     });
     order.clear();
   };
-  layers.traverse(camera.dir, [&](std::span<const CellVisit> batch) {
-    order.insert(order.end(), batch.begin(), batch.end());
-    if (order.size() >= kChunkVisits) render_chunk();
-  });
+  // Layer-level occlusion: before layer l, render what is pending if there is enough of it to
+  // matter, then test the pixels under the bounding rectangle of layer l's box. A stale buffer
+  // (cells still pending) only makes the test more conservative, never wrong.
+  // True when every pixel centre under the projection's bounding rectangle of `box` is opaque.
+  auto box_is_covered = [&](const CellBox& box) {
+    double a_min = 1e300, a_max = -1e300, b_min = 1e300, b_max = -1e300;
+    for (int k = 0; k < 8; ++k) {
+      const Vec3 corner{double((k & 1) ? box.high[0] + 1 : box.low[0]), double((k & 2) ? box.high[1] + 1 : box.low[1]),
+                        double((k & 4) ? box.high[2] + 1 : box.low[2])};
+      const double a = camera.screen_a(corner), b = camera.screen_b(corner);
+      a_min = std::min(a_min, a), a_max = std::max(a_max, a), b_min = std::min(b_min, b), b_max = std::max(b_max, b);
+    }
+    const double i_lo = std::max(0.0, std::ceil(a_min - 0.5 - eps)), i_hi = std::min(double(camera.width) - 1, std::floor(a_max - 0.5 + eps));
+    const double j_lo = std::max(0.0, std::ceil(b_min - 0.5 - eps)), j_hi = std::min(double(camera.height) - 1, std::floor(b_max - 0.5 + eps));
+    if (i_lo > i_hi || j_lo > j_hi) return true;  // covers no pixel centre: nothing inside can show
+    const int32_t i0 = int32_t(i_lo), i1 = int32_t(i_hi), j0 = int32_t(j_lo), j1 = int32_t(j_hi);
+    for (uint32_t ty = uint32_t(j0) / kTile; ty <= uint32_t(j1) / kTile; ++ty)
+      for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
+        const uint64_t t = uint64_t(ty) * tiles_x + tx;
+        const int32_t tx0 = int32_t(tx * kTile), ty0 = int32_t(ty * kTile);
+        const int32_t tx1 = std::min<int32_t>(tx0 + kTile, camera.width) - 1, ty1 = std::min<int32_t>(ty0 + kTile, camera.height) - 1;
+        if (opaque_pixels[t] == uint32_t((tx1 - tx0 + 1) * (ty1 - ty0 + 1))) continue;
+        for (int32_t j = std::max(j0, ty0); j <= std::min(j1, ty1); ++j)
+          for (int32_t i = std::max(i0, tx0); i <= std::min(i1, tx1); ++i)
+            if (image.pixel(i, j)[3] < scene.opaque_threshold) return false;
+      }
+    return true;
+  };
+  uint64_t drawn = 0;  // visits rendered so far this frame
+  auto enter_layer = [&](uint64_t l) -> bool {
+    if (!scene.layer_culling || l == 0) return true;
+    const uint64_t inside = layers.entries_from(l);
+    if (inside < kCullingMinimumEntries) return true;  // too little to save to pay for the test
+    const CellBox& box = layers.inner_box(l);
+    // First against the buffer as it is (pending cells only make it more conservative); if that
+    // fails and enough is pending, draw it and test again. Drawing early costs a tile pass, so
+    // the pending amount that justifies it grows with what has been drawn (a few passes a frame).
+    bool covered = box_is_covered(box);
+    if (!covered && order.size() >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
+      drawn += order.size();
+      render_chunk();
+      covered = box_is_covered(box);
+    }
+    if (!covered) return true;
+    total.layers_skipped = layers.layer_count() - l;
+    total.entries_skipped = inside;
+    return false;
+  };
+  layers.traverse(
+      camera.dir,
+      [&](std::span<const CellVisit> batch) {
+        order.insert(order.end(), batch.begin(), batch.end());
+        if (order.size() >= kChunkVisits) {
+          drawn += order.size();
+          render_chunk();
+        }
+      },
+      enter_layer);
   render_chunk();
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;

@@ -38,6 +38,8 @@ struct Scene {
   IntersectionMethod method = IntersectionMethod::exact;
   double march_step = 0.25;  // for IntersectionMethod::march, in cell widths along the ray
   float opaque_threshold = 0.995f;
+  // Skip a whole inner layer (and all inside it) once the pixels its box covers are opaque.
+  bool layer_culling = true;
 };
 
 // Parses "56" or "56:r,g,b,a" (components in [0, 1]).

@@ -185,8 +185,14 @@ class TreeQuery {
  public:
   TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink)
       : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink) {
-    const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant);
+    const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant, header_.metacell_edge);
     bits_ = g.bits;
+    record_edge_ = g.record_edge;
+    // A metacell's cells must lie in one brick (the builder sees to it; a volume rewritten with
+    // other bricks has another fingerprint, so this only guards against a forged header).
+    if (record_edge_ > volume.grid().edge)
+      fail(tree.path(), "metacells of " + std::to_string(record_edge_) + " cells do not fit the volume's bricks of " +
+                            std::to_string(volume.grid().edge));
     ref_mask_ = header_.ref_bytes >= 8 ? ~0ull : ((1ull << (8 * header_.ref_bytes)) - 1);
     cells_ = volume.cell_dims();
     edge_ = volume.grid().edge;
@@ -233,6 +239,8 @@ class TreeQuery {
   void entries(int list, uint64_t begin, uint64_t end, bool test);
   template <typename T>
   void constant_groups(uint64_t begin, uint64_t end);
+  template <typename T>
+  void metacell_entries(int array, uint64_t begin, uint64_t end);
 
   const IntervalTree& tree_;
   const TreeHeader& header_;
@@ -240,6 +248,7 @@ class TreeQuery {
   double q_;
   const ActiveCellSink& sink_;
   std::array<uint8_t, 3> bits_;
+  uint32_t record_edge_ = 1;  // cells per record edge
   uint64_t ref_mask_;
   Dims cells_;
   uint32_t edge_;
@@ -272,6 +281,10 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
       }
       emit(uint32_t(x), uint32_t(y), uint32_t(z));
     }
+    return;
+  }
+  if (header_.variant == TreeVariant::compact) {
+    metacell_entries<T>(array, begin, end);
     return;
   }
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
@@ -338,20 +351,74 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   }
 }
 
+// Every cell of each metacell is tested: cell ranges come from the metacell's voxels reduced
+// pairwise along x, then y, then z, so each voxel is loaded once (a cell's 8 corners are shared
+// with its neighbours) and the reductions run over contiguous rows.
+template <typename T>
+void TreeQuery::metacell_entries(int array, uint64_t begin, uint64_t end) {
+  const IsoTest<T> iso(q_);
+  const BrickGrid& grid = accessor_.volume().grid();
+  const uint64_t edge = record_edge_;
+  thread_local std::vector<T> x_low, x_high, y_low, y_high;
+  x_low.resize((edge + 1) * (edge + 1) * edge);
+  x_high.resize(x_low.size());
+  y_low.resize((edge + 1) * edge * edge);
+  y_high.resize(y_low.size());
+  for (uint64_t i = begin; i < end; ++i) {
+    uint64_t mx, my, mz;
+    unpack(ref(array, i), mx, my, mz);
+    const uint64_t x0 = mx * edge, y0 = my * edge, z0 = mz * edge;
+    if (x0 >= cells_[0] || y0 >= cells_[1] || z0 >= cells_[2])
+      fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (metacell outside the volume)");
+    const uint64_t nx = std::min<uint64_t>(edge, cells_[0] - x0), ny = std::min<uint64_t>(edge, cells_[1] - y0),
+                   nz = std::min<uint64_t>(edge, cells_[2] - z0);
+    const BrickView& b = accessor_.get(grid.brick_of(0, x0), grid.brick_of(1, y0), grid.brick_of(2, z0));
+    const T* voxels = reinterpret_cast<const T*>(b.data);
+    const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
+    const T* origin = voxels + (z0 - b.origin[2]) * slice + (y0 - b.origin[1]) * row + (x0 - b.origin[0]);
+    for (uint64_t vz = 0; vz <= nz; ++vz)
+      for (uint64_t vy = 0; vy <= ny; ++vy) {
+        const T* v = origin + vz * slice + vy * row;
+        T* lo = x_low.data() + (vz * (ny + 1) + vy) * nx;
+        T* hi = x_high.data() + (vz * (ny + 1) + vy) * nx;
+        for (uint64_t x = 0; x < nx; ++x) lo[x] = std::min(v[x], v[x + 1]), hi[x] = std::max(v[x], v[x + 1]);
+      }
+    for (uint64_t vz = 0; vz <= nz; ++vz)
+      for (uint64_t y = 0; y < ny; ++y) {
+        const T* lo0 = x_low.data() + (vz * (ny + 1) + y) * nx;
+        const T* hi0 = x_high.data() + (vz * (ny + 1) + y) * nx;
+        T* lo = y_low.data() + (vz * ny + y) * nx;
+        T* hi = y_high.data() + (vz * ny + y) * nx;
+        for (uint64_t x = 0; x < nx; ++x) lo[x] = std::min(lo0[x], lo0[x + nx]), hi[x] = std::max(hi0[x], hi0[x + nx]);
+      }
+    stats_.cells_tested += nx * ny * nz;
+    const uint64_t plane = ny * nx;
+    for (uint64_t z = 0; z < nz; ++z)
+      for (uint64_t y = 0; y < ny; ++y) {
+        const T* lo = y_low.data() + z * plane + y * nx;
+        const T* hi = y_high.data() + z * plane + y * nx;
+        for (uint64_t x = 0; x < nx; ++x)
+          if (iso.active(std::min(lo[x], lo[x + plane]), std::max(hi[x], hi[x + plane])))
+            emit(uint32_t(x0 + x), uint32_t(y0 + y), uint32_t(z0 + z));
+      }
+  }
+}
+
 template <typename T>
 void TreeQuery::constant_groups(uint64_t begin, uint64_t end) {
-  // Groups whose every cell holds exactly the centre value: all their cells are active, untested.
+  // Groups (or metacells) whose every cell holds exactly the centre value: all their cells are
+  // active, untested.
   if (begin >= end) return;
   tree_.ensure_verified(kSectionLowRefs, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
   stats_.entries += end - begin;
   for (uint64_t i = begin; i < end; ++i) {
     uint64_t gx, gy, gz;
     unpack(ref(0, i), gx, gy, gz);
-    const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
+    const uint64_t e = record_edge_, x = e * gx, y = e * gy, z = e * gz;
     if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
       fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
-    const uint64_t x1 = std::min<uint64_t>(x + 2, cells_[0]), y1 = std::min<uint64_t>(y + 2, cells_[1]),
-                   z1 = std::min<uint64_t>(z + 2, cells_[2]);
+    const uint64_t x1 = std::min<uint64_t>(x + e, cells_[0]), y1 = std::min<uint64_t>(y + e, cells_[1]),
+                   z1 = std::min<uint64_t>(z + e, cells_[2]);
     for (uint64_t cz = z; cz < z1; ++cz)
       for (uint64_t cy = y; cy < y1; ++cy)
         for (uint64_t cx = x; cx < x1; ++cx) emit(uint32_t(cx), uint32_t(cy), uint32_t(cz));

@@ -40,13 +40,15 @@ uint64_t default_memory_budget() {
 }
 
 nlohmann::json TreeBuildReport::to_json() const {
-  return {{"output", output}, {"tree", tree_variant_name(variant)}, {"cells", cells}, {"records", records},
+  nlohmann::json j = {{"output", output}, {"tree", tree_variant_name(variant)}, {"cells", cells}, {"records", records},
           {"nodes", nodes}, {"buckets", buckets}, {"bytes", tree_bytes},
           {"bytes_per_cell", cells ? double(tree_bytes) / double(cells) : 0.0},
           {"scatter_passes", scatter_passes}, {"memory_budget", memory_budget}, {"seconds", seconds},
           {"cells_per_second", seconds > 0 ? double(cells) / seconds : 0.0},
           {"peak_resident_bytes", peak_resident_bytes}, {"bytes_read", bytes_read}, {"bytes_written", bytes_written},
           {"storage_bytes_read", storage_bytes_read}};
+  if (variant == TreeVariant::compact) j["metacell_edge"] = metacell_edge;
+  return j;
 }
 
 namespace {
@@ -135,6 +137,51 @@ void stable_sort_small(uint8_t* a, int n, Less less) {
   }
 }
 
+// The metacells of one brick (compact trees): each metacell's range is over the voxels of its
+// cells, [x0, x0 + E] per axis clipped to the brick. Voxel rows are reduced once per metacell
+// column, then rows are combined per metacell, so each voxel is read once (plus the shared planes).
+template <typename T, typename Keep>
+void metacell_records(const RecordContext& ctx, const BrickView& view, const uint64_t begin[3], const uint64_t end[3],
+                      Keep&& keep, std::vector<Record>& out) {
+  const uint32_t edge = ctx.geometry.record_edge;
+  const T* voxels = reinterpret_cast<const T*>(view.data);
+  const uint64_t ex = view.extent[0], ey = view.extent[1], ez = view.extent[2];
+  uint64_t count[3];
+  for (int a = 0; a < 3; ++a) count[a] = (end[a] - begin[a] + edge - 1) / edge;
+  thread_local std::vector<T> row_low, row_high;
+  row_low.resize(ey * ez * count[0]);
+  row_high.resize(ey * ez * count[0]);
+  for (uint64_t lz = 0; lz < ez; ++lz)
+    for (uint64_t ly = 0; ly < ey; ++ly) {
+      const T* row = voxels + (lz * ey + ly) * ex;
+      for (uint64_t i = 0; i < count[0]; ++i) {
+        const uint64_t x0 = i * edge, x1 = std::min<uint64_t>(x0 + edge, ex - 1);
+        T mn = row[x0], mx = row[x0];
+        for (uint64_t x = x0 + 1; x <= x1; ++x) mn = std::min(mn, row[x]), mx = std::max(mx, row[x]);
+        row_low[(lz * ey + ly) * count[0] + i] = mn;
+        row_high[(lz * ey + ly) * count[0] + i] = mx;
+      }
+    }
+  out.reserve(count[0] * count[1] * count[2]);
+  for (uint64_t k = 0; k < count[2]; ++k)
+    for (uint64_t j = 0; j < count[1]; ++j)
+      for (uint64_t i = 0; i < count[0]; ++i) {
+        const uint64_t y0 = j * edge, y1 = std::min<uint64_t>(y0 + edge, ey - 1);
+        const uint64_t z0 = k * edge, z1 = std::min<uint64_t>(z0 + edge, ez - 1);
+        T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+        for (uint64_t lz = z0; lz <= z1; ++lz)
+          for (uint64_t ly = y0; ly <= y1; ++ly) {
+            const uint64_t at = (lz * ey + ly) * count[0] + i;
+            mn = std::min(mn, row_low[at]);
+            mx = std::max(mx, row_high[at]);
+          }
+        if (!keep(mn, mx)) continue;
+        check_in_code_range(ctx, mn, mx);
+        out.push_back({low_code(*ctx.codes, mn), high_code(*ctx.codes, mx),
+                       ctx.geometry.pack(begin[0] / edge + i, begin[1] / edge + j, begin[2] / edge + k), 0, 0});
+      }
+}
+
 // All records whose cells (or groups) the brick owns, in z, y, x order.
 template <typename T>
 void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<Record>& out) {
@@ -163,6 +210,10 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
           check_in_code_range(ctx, r.min, r.max);
           out.push_back({low_code(*ctx.codes, r.min), high_code(*ctx.codes, r.max), ctx.geometry.pack(x, y, z), 0, 0});
         }
+    return;
+  }
+  if (ctx.variant == TreeVariant::compact) {
+    metacell_records<T>(ctx, view, begin, end, keep, out);
     return;
   }
   const bool ordered = ctx.variant == TreeVariant::ordered && ctx.with_orders;
@@ -250,7 +301,22 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   ctx.volume = &volume;
   ctx.variant = options.variant;
   ctx.codes = &codes;
-  ctx.geometry = TreeGeometry::make(volume.dims(), options.variant);
+  uint32_t metacell_edge = 0;
+  if (options.variant == TreeVariant::compact) {
+    metacell_edge = options.metacell_edge ? options.metacell_edge : kDefaultMetacellEdge;
+    if (metacell_edge < kMinMetacellEdge || metacell_edge > kMaxMetacellEdge || (metacell_edge & (metacell_edge - 1)))
+      fail(output, "--metacell " + std::to_string(metacell_edge) + ": expected a power of two in " +
+                       std::to_string(kMinMetacellEdge) + ".." + std::to_string(kMaxMetacellEdge));
+    // A metacell must lie inside one brick; a volume with smaller bricks gets smaller metacells.
+    if (metacell_edge > volume.grid().edge) {
+      if (volume.grid().edge < kMinMetacellEdge)
+        fail(volume.path(), "bricks of " + std::to_string(volume.grid().edge) + " cells are too small for a compact tree (at least " +
+                                std::to_string(kMinMetacellEdge) + "); rewrite the volume with larger bricks");
+      metacell_edge = volume.grid().edge;
+    }
+  }
+  report.metacell_edge = metacell_edge;
+  ctx.geometry = TreeGeometry::make(volume.dims(), options.variant, metacell_edge);
   if (ctx.geometry.ref_bytes > 8) fail(volume.path(), "too large for a tree: cell coordinates need more than 64 bits");
   ctx.cells = volume.cell_dims();
   if (options.range_low || options.range_high) {
@@ -350,6 +416,9 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   // Header and section layout.
   TreeHeader h;
   h.variant = options.variant;
+  // The lowest minor version that describes the file, so readers of 1.0 read every 1.0 tree.
+  h.version_minor = options.variant == TreeVariant::compact ? 1 : 0;
+  h.metacell_edge = metacell_edge;
   h.ref_bytes = ctx.geometry.ref_bytes;
   h.voxel_type = volume.type();
   h.code_mode = codes.exact() ? 0 : 1;

@@ -17,6 +17,7 @@ struct TreeBuildOptions {
   TreeVariant variant = TreeVariant::ordered;
   uint64_t memory_budget = 0;  // 0 = a quarter of physical memory
   int threads = 0;             // 0 = all cores
+  uint32_t metacell_edge = 0;  // compact trees: cells per metacell edge (0 = kDefaultMetacellEdge)
   std::optional<double> range_low, range_high;  // keep only records active somewhere in [low, high]
   bool show_progress = true;
 };
@@ -25,6 +26,7 @@ struct TreeBuildReport {
   std::string output;
   TreeVariant variant = TreeVariant::normal;
   uint64_t cells = 0, records = 0, nodes = 0, buckets = 0;
+  uint32_t metacell_edge = 0;  // compact trees
   uint64_t tree_bytes = 0;
   uint32_t scatter_passes = 0;
   uint64_t memory_budget = 0;

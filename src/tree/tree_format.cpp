@@ -16,6 +16,7 @@ const char* tree_variant_name(TreeVariant variant) {
     case TreeVariant::normal: return "normal";
     case TreeVariant::grouped: return "grouped";
     case TreeVariant::ordered: return "ordered";
+    case TreeVariant::compact: return "compact";
   }
   return "?";
 }
@@ -24,6 +25,7 @@ bool parse_tree_variant(const std::string& name, TreeVariant& out) {
   if (name == "normal") out = TreeVariant::normal;
   else if (name == "grouped") out = TreeVariant::grouped;
   else if (name == "ordered") out = TreeVariant::ordered;
+  else if (name == "compact") out = TreeVariant::compact;
   else return false;
   return true;
 }
@@ -34,12 +36,13 @@ const char* tree_section_name(int section) {
   return section >= 0 && section < kSectionCount ? names[section] : "?";
 }
 
-TreeGeometry TreeGeometry::make(const Dims& voxel_dims, TreeVariant variant) {
+TreeGeometry TreeGeometry::make(const Dims& voxel_dims, TreeVariant variant, uint32_t metacell_edge) {
   TreeGeometry g;
+  g.record_edge = variant == TreeVariant::normal ? 1 : variant == TreeVariant::compact ? std::max(metacell_edge, 1u) : 2;
   uint32_t total = 0;
   for (int a = 0; a < 3; ++a) {
     const uint64_t cells = voxel_dims[a] - 1;
-    g.record_dims[a] = variant == TreeVariant::normal ? cells : (cells + 1) / 2;
+    g.record_dims[a] = (cells + g.record_edge - 1) / g.record_edge;
     const uint64_t largest = g.record_dims[a] > 0 ? g.record_dims[a] - 1 : 0;
     uint8_t bits = 1;
     while (bits < 63 && (largest >> bits) != 0) ++bits;
@@ -58,7 +61,7 @@ enum : uint32_t {
   kOffRangeLow = 104, kOffRangeHigh = 112, kOffBits = 120, kOffBitsReserved = 123, kOffFlags = 124,
   kOffFileSize = 128, kOffReserved0 = 136, kOffSections = 144, kSectionEntrySize = 24,
   kOffVolumeName = kOffSections + kSectionCount * kSectionEntrySize,
-  kOffReserved = kOffVolumeName + kVolumeNameBytes, kOffHeaderCrc = 508,
+  kOffMetacellEdge = kOffVolumeName + kVolumeNameBytes, kOffReserved = kOffMetacellEdge + 4, kOffHeaderCrc = 508,
 };
 std::string str(uint64_t v) { return std::to_string(v); }
 }  // namespace
@@ -86,6 +89,7 @@ void encode_tree_header(const TreeHeader& h, uint8_t out[kTreeHeaderSize]) {
   for (int a = 0; a < 3; ++a) out[kOffBits + a] = h.coordinate_bits[a];
   store_le<uint32_t>(out + kOffFlags, h.flags);
   store_le<uint64_t>(out + kOffFileSize, h.file_size);
+  store_le<uint32_t>(out + kOffMetacellEdge, h.metacell_edge);
   if (h.volume_name.size() < kVolumeNameBytes) std::memcpy(out + kOffVolumeName, h.volume_name.data(), h.volume_name.size());
   for (int s = 0; s < kSectionCount; ++s) {
     uint8_t* e = out + kOffSections + s * kSectionEntrySize;
@@ -111,8 +115,20 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   if (stored_crc != crc32(p, kOffHeaderCrc))
     fail_format(file, "header_crc", kOffHeaderCrc, "CRC-32 of bytes 0..507", "a mismatch (header corrupted)");
   const uint32_t variant = load_le<uint32_t>(p + kOffVariant);
-  if (variant < 1 || variant > 3) fail_format(file, "variant", kOffVariant, "1..3", str(variant));
+  if (variant < 1 || variant > 4) fail_format(file, "variant", kOffVariant, "1..4", str(variant));
   h.variant = TreeVariant(variant);
+  if (h.variant == TreeVariant::compact && h.version_minor < 1)
+    fail_format(file, "version_minor", kOffMinor, "at least 1 for a compact tree", str(h.version_minor));
+  // Bytes 464..467 were reserved in minor 0; from minor 1 they hold metacell_edge.
+  h.metacell_edge = h.version_minor >= 1 ? load_le<uint32_t>(p + kOffMetacellEdge) : 0;
+  if (h.variant == TreeVariant::compact) {
+    const uint32_t e = h.metacell_edge;
+    if (e < kMinMetacellEdge || e > kMaxMetacellEdge || (e & (e - 1)))
+      fail_format(file, "metacell_edge", kOffMetacellEdge,
+                  "a power of two in " + str(kMinMetacellEdge) + ".." + str(kMaxMetacellEdge) + " for a compact tree", str(e));
+  } else if (h.metacell_edge != 0) {
+    fail_format(file, "metacell_edge", kOffMetacellEdge, "0 unless the tree is compact", str(h.metacell_edge));
+  }
   h.ref_bytes = load_le<uint32_t>(p + kOffRefBytes);
   const uint32_t type = load_le<uint32_t>(p + kOffVoxelType);
   if (!is_valid_voxel_type(type)) fail_format(file, "voxel_type", kOffVoxelType, "1..5", str(type));
@@ -153,7 +169,7 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   if (!(std::isfinite(h.range_low) && std::isfinite(h.range_high) && h.range_low <= h.range_high))
     fail_format(file, "range", kOffRangeLow, "finite low <= high", "other values");
   for (int a = 0; a < 3; ++a) h.coordinate_bits[a] = p[kOffBits + a];
-  const TreeGeometry g = TreeGeometry::make(h.dims, h.variant);
+  const TreeGeometry g = TreeGeometry::make(h.dims, h.variant, h.metacell_edge);
   for (int a = 0; a < 3; ++a)
     if (h.coordinate_bits[a] != g.bits[a])
       fail_format(file, "coordinate_bits", kOffBits + a, str(g.bits[a]), str(h.coordinate_bits[a]));
@@ -182,7 +198,7 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   if (h.version_minor <= kTreeVersionMinor) {
     for (uint32_t i = kOffReserved0; i < kOffSections; ++i)
       if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
-    for (uint32_t i = kOffReserved; i < kOffHeaderCrc; ++i)
+    for (uint32_t i = h.version_minor >= 1 ? uint32_t(kOffReserved) : uint32_t(kOffMetacellEdge); i < kOffHeaderCrc; ++i)
       if (p[i] != 0) fail_format(file, "reserved", i, "0", "non-zero");
   }
   // Every section must lie inside the file and have the size the counts imply.

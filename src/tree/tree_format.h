@@ -11,7 +11,7 @@ namespace matryoshka {
 
 constexpr char kTreeMagic[8] = {'M', 'A', 'T', 'R', 'Y', 'T', 'R', 'E'};
 constexpr uint16_t kTreeVersionMajor = 1;
-constexpr uint16_t kTreeVersionMinor = 0;
+constexpr uint16_t kTreeVersionMinor = 1;  // 1.1 added the compact variant
 constexpr uint32_t kTreeHeaderSize = 512;
 constexpr uint32_t kTreeChunkBytes = 1u << 20;  // big sections carry one CRC per chunk
 constexpr uint32_t kNodeRecordSize = 64;
@@ -19,7 +19,10 @@ constexpr uint32_t kBucketRecordSize = 16;
 constexpr uint32_t kOrderBytes = 3;  // eight 3-bit cell indices
 constexpr uint32_t kSectionPadding = 8;  // zero bytes after each reference array, for 8-byte loads
 
-enum class TreeVariant : uint32_t { normal = 1, grouped = 2, ordered = 3 };
+enum class TreeVariant : uint32_t { normal = 1, grouped = 2, ordered = 3, compact = 4 };
+// Compact trees index metacells of E x E x E cells, E a power of two in this range and at most the
+// volume's brick edge (so a metacell's cells lie in one brick).
+constexpr uint32_t kMinMetacellEdge = 4, kMaxMetacellEdge = 64, kDefaultMetacellEdge = 8;
 const char* tree_variant_name(TreeVariant variant);
 bool parse_tree_variant(const std::string& name, TreeVariant& out);
 
@@ -52,7 +55,8 @@ struct TreeHeader {
   uint64_t volume_fingerprint = 0;
   uint64_t volume_file_size = 0;
   std::string volume_name;  // file name of the volume (no directory), so `query TREE` can find it
-  uint64_t record_count = 0;  // cells (normal) or 2x2x2 groups (grouped, ordered)
+  uint64_t record_count = 0;  // cells (normal), 2x2x2 groups (grouped, ordered) or metacells (compact)
+  uint32_t metacell_edge = 0;  // compact: cells per metacell edge; 0 for the other variants
   uint64_t node_count = 0;
   double range_low = 0, range_high = 0;  // isovalues the tree answers
   std::array<uint8_t, 3> coordinate_bits{1, 1, 1};
@@ -89,7 +93,8 @@ struct TreeGeometry {
   Dims record_dims{0, 0, 0};  // cells or groups per axis
   std::array<uint8_t, 3> bits{1, 1, 1};
   uint32_t ref_bytes = 4;
-  static TreeGeometry make(const Dims& voxel_dims, TreeVariant variant);
+  uint32_t record_edge = 1;  // cells per record along each axis: 1, 2 or the metacell edge
+  static TreeGeometry make(const Dims& voxel_dims, TreeVariant variant, uint32_t metacell_edge = 0);
   uint64_t pack(uint64_t x, uint64_t y, uint64_t z) const {
     return x | (y << bits[0]) | (z << (bits[0] + bits[1]));
   }

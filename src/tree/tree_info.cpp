@@ -11,7 +11,7 @@ nlohmann::json describe_tree(const IntervalTree& tree) {
   char fingerprint[32];
   std::snprintf(fingerprint, sizeof fingerprint, "%016llx", static_cast<unsigned long long>(h.volume_fingerprint));
   const uint64_t cells = tree.cell_count();
-  return {{"kind", "tree"},
+  nlohmann::json j = {{"kind", "tree"},
           {"path", tree.path()},
           {"format_version", std::to_string(h.version_major) + "." + std::to_string(h.version_minor)},
           {"tree", tree_variant_name(h.variant)},
@@ -28,6 +28,8 @@ nlohmann::json describe_tree(const IntervalTree& tree) {
           {"range_limited", (h.flags & kTreeFlagRangeLimited) != 0},
           {"volume_fingerprint", fingerprint},
           {"sections", sections}};
+  if (h.variant == TreeVariant::compact) j["metacell_edge"] = h.metacell_edge;
+  return j;
 }
 
 nlohmann::json describe_tree_file(const std::string& path, bool verify) {
