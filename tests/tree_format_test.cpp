@@ -149,7 +149,8 @@ ParsedTree parse_by_hand(const std::string& path) {
     t.volume_name.assign(reinterpret_cast<const char*>(b.data() + 336), n);
     for (uint64_t i = 336 + n; i < 464; ++i) EXPECT_EQ(b[i], 0) << "volume_name padding " << i;
   }
-  for (uint64_t i = 464; i < 508; ++i) EXPECT_EQ(b[i], 0) << "reserved byte " << i;
+  // From minor 1, bytes 464..467 are metacell_edge (checked by the caller); the rest is reserved.
+  for (uint64_t i = t.minor >= 1 ? 468 : 464; i < 508; ++i) EXPECT_EQ(b[i], 0) << "reserved byte " << i;
   EXPECT_EQ(le(b, 508, 4), zcrc(b.data(), 508)) << "header_crc";
 
   const Section& nodes = t.sections[0];
@@ -265,12 +266,21 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
   const Voxels vox(volume);
   const std::vector<uint8_t> vol_bytes = read_bytes(volume_path);
   const ParsedTree t = parse_by_hand(tree_path);
-  const bool grouped = variant != 1, ordered = variant == 3;
+  const bool ordered = variant == 3, compact = variant == 4;
   const bool is_float = t.voxel_type == 4 || t.voxel_type == 5;
+  // Cells per record edge: 1 (normal), 2 (grouped, ordered), metacell_edge (compact, at 464).
+  const uint64_t edge = compact ? le(t.bytes, 464, 4) : variant == 1 ? 1 : 2;
+  const bool grouped = edge > 1;
 
   // Header.
   EXPECT_EQ(t.major, 1);
-  EXPECT_EQ(t.minor, 0);
+  EXPECT_EQ(t.minor, compact ? 1 : 0);  // the lowest minor version that describes the file
+  if (compact) {
+    EXPECT_TRUE(edge >= 4 && edge <= 64 && (edge & (edge - 1)) == 0) << edge;
+    EXPECT_EQ(volume.grid().edge % edge, 0u) << "a metacell must lie in one brick";
+  } else {
+    EXPECT_EQ(le(t.bytes, 464, 4), 0u);
+  }
   EXPECT_EQ(t.header_size, 512u);
   EXPECT_EQ(t.variant, variant);
   EXPECT_EQ(t.voxel_type, le(vol_bytes, 16, 4));
@@ -298,7 +308,7 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
   }
   uint64_t rdims[3], total_bits = 0;
   for (int a = 0; a < 3; ++a) {
-    rdims[a] = grouped ? (vox.cells(a) + 1) / 2 : vox.cells(a);
+    rdims[a] = (vox.cells(a) + edge - 1) / edge;
     EXPECT_EQ(t.bits[a], spec_bits(rdims[a])) << "axis " << a;
     total_bits += t.bits[a];
   }
@@ -373,8 +383,8 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
   auto interval = [&](uint64_t x, uint64_t y, uint64_t z) {
     if (!grouped) return vox.cell(x, y, z);
     double mn = 1e300, mx = -1e300;
-    for (int k = 0; k < 8; ++k) {
-      const uint64_t cx = 2 * x + (k & 1), cy = 2 * y + ((k >> 1) & 1), cz = 2 * z + (k >> 2);
+    for (uint64_t k = 0; k < edge * edge * edge; ++k) {
+      const uint64_t cx = edge * x + k % edge, cy = edge * y + (k / edge) % edge, cz = edge * z + k / (edge * edge);
       if (!vox.cell_exists(cx, cy, cz)) continue;
       const auto [a, b] = vox.cell(cx, cy, cz);
       mn = std::min(mn, a);
@@ -512,7 +522,7 @@ std::string build(const std::string& volume_path, const std::string& tree_path, 
 TEST(TreeFormat, EveryVariantOfASmallU8TreeParsesByHandAsSpecified) {
   ScratchDirectory dir;
   const std::string vol = write_levels_u8(dir, "v.vol", 12, 10, 9, 40, 7);  // cells 11 x 9 x 8
-  for (uint32_t variant : {1u, 2u, 3u})
+  for (uint32_t variant : {1u, 2u, 3u, 4u})
     check_tree_against_spec(vol, build(vol, dir.path(std::to_string(variant) + ".tree"), TreeVariant(variant)), variant);
 }
 
@@ -550,7 +560,7 @@ TEST(TreeFormat, FloatTreeUsesBoundaryCodesAsSpecified) {
   d.type = VoxelType::f32;
   d.brick_edge = 4;
   write_volume(dir.path("f.vol"), d, v.data());
-  for (uint32_t variant : {1u, 2u, 3u}) {
+  for (uint32_t variant : {1u, 2u, 3u, 4u}) {
     const std::string tree = build(dir.path("f.vol"), dir.path("f.tree"), TreeVariant(variant));
     check_tree_against_spec(dir.path("f.vol"), tree, variant);
     const ParsedTree t = parse_by_hand(tree);
@@ -611,6 +621,18 @@ TEST(TreeFormat, ReferenceWidthsFromTheGeometryAlone) {
       {{3, 3, 3}, TreeVariant::grouped, {1, 1, 1}, {1, 1, 1}, 4},
       {{2000000, 2000000, 3}, TreeVariant::normal, {1999999, 1999999, 2}, {21, 21, 1}, 6},
   };
+  // Compact trees: metacells of E^3 cells, the worked widths of formats/tree.md.
+  {
+    const TreeGeometry g = TreeGeometry::make({3073, 3073, 3073}, TreeVariant::compact, 8);
+    EXPECT_EQ(g.record_dims, (Dims{384, 384, 384}));
+    EXPECT_EQ(g.bits, (std::array<uint8_t, 3>{9, 9, 9}));
+    EXPECT_EQ(g.ref_bytes, 4u);
+    const TreeGeometry h = TreeGeometry::make({4097, 4097, 4097}, TreeVariant::compact, 8);
+    EXPECT_EQ(h.record_dims, (Dims{512, 512, 512}));
+    EXPECT_EQ(h.ref_bytes, 4u);
+    const TreeGeometry odd = TreeGeometry::make({10, 18, 2}, TreeVariant::compact, 4);  // cells 9, 17, 1
+    EXPECT_EQ(odd.record_dims, (Dims{3, 5, 1}));
+  }
   for (const Case& c : cases) {
     const TreeGeometry g = TreeGeometry::make(c.dims, c.variant);
     SCOPED_TRACE(std::to_string(c.dims[0]) + "x" + std::to_string(c.dims[1]) + "x" + std::to_string(c.dims[2]) + " " +
