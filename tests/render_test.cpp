@@ -183,6 +183,29 @@ TEST(Render, ImageIsIdenticalForOneAndTwoThreads) {
   EXPECT_EQ(one.depth, two.depth);
 }
 
+// The traversal drawn in chunks of a few hundred visits, with the bricks of each chunk prefetched
+// while the one before is drawn, gives the same bytes as one chunk for the whole frame.
+TEST(Render, ChunkedAndPrefetchedFramesEqualOneChunk) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "n", Field::noise, {48, 44, 40});
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = {parse_surface("100:0.9,0.6,0.3,0.4"), parse_surface("150")};
+  for (const CameraSpec& camera : {views(96)[8], views(96)[11]}) {
+    RenderSession whole(scene), chunked(scene);
+    whole.workspace().chunk_visits = size_t(1) << 30;
+    whole.workspace().prefetch_next_frame = false;
+    chunked.workspace().chunk_visits = 333;
+    chunked.workspace().prefetch_next_frame = true;
+    const FrameResult a = whole.render(camera), b = chunked.render(camera);
+    EXPECT_TRUE(b.stats.prefetched);
+    EXPECT_FALSE(a.stats.prefetched);
+    EXPECT_GT(b.stats.cells_visited, 3000u) << "enough visits for many chunks";
+    EXPECT_EQ(a.image.rgba, b.image.rgba);
+    EXPECT_EQ(a.image.depth, b.image.depth);
+  }
+}
+
 TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
   ScratchDirectory dir;
   const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});

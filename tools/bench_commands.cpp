@@ -78,6 +78,8 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--budget", o->budget, "Memory cap of every step in bytes (heap and page cache)")->required();
     sub->add_option("--field", o->field, "sphere | torus | marschner-lobb | noise")->capture_default_str();
     sub->add_option("--tree", o->tree, "preprocess --tree: normal | grouped | ordered | compact")->capture_default_str();
+    sub->add_option("--encoding", o->encoding, "Brick encoding of the generated volume: raw | zstd (to compare size and time)")
+        ->capture_default_str();
     sub->add_option("--seed", o->seed, "Seed of the field")->capture_default_str();
     sub->add_option("--isovalues", o->isovalues, "Isovalues a,b (default: two of the field)")->delimiter(',');
     sub->add_option("--size", o->size, "Image side")->capture_default_str();

@@ -204,6 +204,8 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
   const std::vector<double> isovalues = o.isovalues.empty() ? default_isovalues(*field) : o.isovalues;
   for (double q : isovalues)
     if (!(q >= 0 && q <= 255)) throw Error("bench scale: isovalue " + number_text(q) + " is outside the u8 range 0..255", 2);
+  if (o.encoding != "raw" && o.encoding != "zstd")
+    throw Error("bench scale: unknown --encoding '" + o.encoding + "': expected raw or zstd", 2);
   TreeVariant variant;
   if (!parse_tree_variant(o.tree, variant))
     throw Error("bench scale: unknown tree '" + o.tree + "': expected normal, grouped, ordered or compact", 2);
@@ -280,7 +282,8 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
   const Step generate{"generate",
                       [&] {
                         std::vector<std::string> a{"generate", o.field, "--dims", dims_text[0], dims_text[1], dims_text[2],
-                                                   "--type", "u8", "--seed", std::to_string(o.seed), "-o", volume};
+                                                   "--type", "u8", "--seed", std::to_string(o.seed), "--encoding", o.encoding,
+                                                   "-o", volume};
                         a.insert(a.end(), thread_args.begin(), thread_args.end());
                         return a;
                       }(),
@@ -385,6 +388,7 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
                            {"budget", o.budget},
                            {"tree_memory_budget", tree_budget},
                            {"tree", o.tree},
+                           {"encoding", o.encoding},
                            {"isovalues", isovalues},
                            {"size", o.size},
                            {"views", o.views},
@@ -398,9 +402,9 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
                            {"disk_bytes", total_disk}};
   if (!cap_available) report["why_uncapped"] = why;
   if (o.print_table) {
-    std::printf("bench scale: %llux%llux%llu u8 %s (%s MB), cap %s MiB per step%s, %s tree, preprocess --memory %s MiB\n%s",
+    std::printf("bench scale: %llux%llux%llu u8 %s (%s MB, %s bricks), cap %s MiB per step%s, %s tree, preprocess --memory %s MiB\n%s",
                 (unsigned long long)o.dims[0], (unsigned long long)o.dims[1], (unsigned long long)o.dims[2], o.field.c_str(),
-                mb(voxels).c_str(), mib(o.budget).c_str(), cap_available ? "" : " (NOT ENFORCED: no cgroup)",
+                mb(voxels).c_str(), o.encoding.c_str(), mib(o.budget).c_str(), cap_available ? "" : " (NOT ENFORCED: no cgroup)",
                 o.tree.c_str(), mib(tree_budget).c_str(), table.str().c_str());
     for (const auto& img : images)
       std::printf("isovalue %s: png %s, depth %s vs the uncapped render\n", number_text(img["isovalue"].get<double>()).c_str(),

@@ -19,7 +19,8 @@ struct ScaleBenchOptions {
   uint64_t budget = 256ull << 20;  // the memory cap of every step, bytes
   // The preprocess step's --memory, as a fraction of the cap (the rest is page cache and slack).
   double tree_budget_fraction = 0.5;
-  std::string tree = "compact";        // preprocess --tree: the index meant for volumes of this size
+  std::string tree = "compact";
+  std::string encoding = "raw";        // generate --encoding: raw bricks (mapped in place) or zstd        // preprocess --tree: the index meant for volumes of this size
   std::string field = "noise";         // a procedural field (generate's names); u8 voxels
   uint64_t seed = 1;
   std::vector<double> isovalues;       // default: two values of the field (see scale_bench.cpp)

@@ -25,6 +25,7 @@ struct FrameStats {
   uint64_t hits = 0;                 // isosurface crossings composited
   uint64_t layers_skipped = 0;       // inner layers left out whole: their box was already opaque
   uint64_t entries_skipped = 0;      // (cell, surface) entries in those layers, never projected
+  bool prefetched = false;           // the frame requested its bricks ahead (madvise WILLNEED)
   void add(const FrameStats& o) {
     layers_skipped += o.layers_skipped;
     entries_skipped += o.entries_skipped;

@@ -3,6 +3,8 @@
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -14,8 +16,6 @@ namespace matryoshka {
 namespace {
 
 constexpr uint32_t kTile = 32;
-// Traversal visits rendered per chunk: bounds the frame's buffers (16 bytes a visit, 40 a tile entry).
-constexpr size_t kChunkVisits = size_t(1) << 19;
 // Pending visits drawn before a layer-culling test, so the test sees a current opacity buffer
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
@@ -68,6 +68,11 @@ Hull project_unit_cube(const Camera& camera) {
 
 }  // namespace
 
+uint64_t major_page_faults() {
+  struct rusage u;
+  return ::getrusage(RUSAGE_SELF, &u) == 0 ? uint64_t(u.ru_majflt) : 0;
+}
+
 void reset_image(Image& image, uint32_t width, uint32_t height) {
   if (image.width != width || image.height != height) {
     image = Image(width, height);
@@ -91,18 +96,27 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   std::vector<uint32_t>& opaque_pixels = workspace.opaque;
   opaque_pixels.assign(tiles.size(), 0);
   std::vector<CellVisit>& order = workspace.order;
+  std::vector<CellVisit>& ready = workspace.ready;
   order.clear();
+  ready.clear();
+  // Prefetching (madvise WILLNEED on the bricks of the next chunk while this one is drawn) pays
+  // when the volume is not in memory; it costs a system call per brick when it is. The query that
+  // filled the layers has just read those bricks, so it starts off and runs only after a frame
+  // that took major page faults (the volume did not stay in memory), for as long as they recur.
+  const bool prefetch = workspace.prefetch_next_frame;
+  const uint64_t faults_before = major_page_faults();
+  if (prefetch) workspace.brick_requested.assign(volume.grid().brick_count(), 0);
   FrameStats total;
   tbb::enumerable_thread_specific<FrameStats> local_stats;
   const double eps = 1e-9;
   // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
   // every tile (and pixel) sees the same front-to-back sequence as with the whole order at once,
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
-  auto render_chunk = [&] {
-    if (order.empty()) return;
+  auto draw = [&](std::vector<CellVisit>& chunk) {
+    if (chunk.empty()) return;
     for (auto& t : tiles) t.clear();
-    for (uint32_t v = 0; v < order.size(); ++v) {
-      const CellVisit& c = order[v];
+    for (uint32_t v = 0; v < chunk.size(); ++v) {
+      const CellVisit& c = chunk[v];
       const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
       const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
       // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
@@ -146,7 +160,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             ++st.cells_culled;
             continue;
           }
-          const CellVisit& c = order[p.visit];
+          const CellVisit& c = chunk[p.visit];
           ++st.cells_visited;
           const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
           if (!active) continue;
@@ -171,11 +185,38 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         opaque_pixels[t] = opaque;
       });
     });
-    order.clear();
+    chunk.clear();
   };
-  // Layer-level occlusion: before layer l, render what is pending if there is enough of it to
-  // matter, then test the pixels under the bounding rectangle of layer l's box. A stale buffer
-  // (cells still pending) only makes the test more conservative, never wrong.
+  uint64_t drawn = 0;  // visits rendered so far this frame
+  // Draws everything pending, in traversal order.
+  auto draw_pending = [&] {
+    drawn += ready.size() + order.size();
+    draw(ready);
+    draw(order);
+  };
+  // A full chunk: without prefetching it is drawn at once; with it, its bricks are requested and
+  // the previous chunk is drawn while the kernel reads them.
+  auto chunk_full = [&] {
+    if (!prefetch) {
+      draw_pending();
+      return;
+    }
+    uint64_t last = ~0ull;
+    const BrickGrid& grid = volume.grid();
+    for (const CellVisit& c : order) {
+      const uint64_t b = grid.index(grid.brick_of(0, c.x), grid.brick_of(1, c.y), grid.brick_of(2, c.z));
+      if (b == last || workspace.brick_requested[b]) continue;
+      workspace.brick_requested[b] = 1;
+      last = b;
+      volume.prefetch_brick(b);
+    }
+    drawn += ready.size();
+    draw(ready);
+    std::swap(ready, order);
+  };
+  // Layer-level occlusion: before layer l, test the pixels under the bounding rectangle of all
+  // cells from layer l inwards; a stale buffer (cells still pending) only makes the test more
+  // conservative, never wrong.
   // True when every pixel centre under the projection's bounding rectangle of `box` is opaque.
   auto box_is_covered = [&](const CellBox& box) {
     double a_min = 1e300, a_max = -1e300, b_min = 1e300, b_max = -1e300;
@@ -201,7 +242,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       }
     return true;
   };
-  uint64_t drawn = 0;  // visits rendered so far this frame
   auto enter_layer = [&](uint64_t l) -> bool {
     if (!scene.layer_culling || l == 0) return true;
     const uint64_t inside = layers.entries_from(l);
@@ -211,9 +251,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // fails and enough is pending, draw it and test again. Drawing early costs a tile pass, so
     // the pending amount that justifies it grows with what has been drawn (a few passes a frame).
     bool covered = box_is_covered(box);
-    if (!covered && order.size() >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
-      drawn += order.size();
-      render_chunk();
+    if (!covered && ready.size() + order.size() >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
+      draw_pending();
       covered = box_is_covered(box);
     }
     if (!covered) return true;
@@ -225,15 +264,14 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       camera.dir,
       [&](std::span<const CellVisit> batch) {
         order.insert(order.end(), batch.begin(), batch.end());
-        if (order.size() >= kChunkVisits) {
-          drawn += order.size();
-          render_chunk();
-        }
+        if (order.size() >= std::max<size_t>(1, workspace.chunk_visits)) chunk_full();
       },
       enter_layer);
-  render_chunk();
+  draw_pending();
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;
+  stats.prefetched = prefetch;
+  workspace.prefetch_next_frame = major_page_faults() > faults_before;
 }
 
 }  // namespace matryoshka

@@ -46,6 +46,8 @@ class RenderSession {
   double layer_seconds() const { return layer_seconds_; }
   uint64_t layer_bytes() const { return layers_ ? layers_->bytes() : 0; }
   const std::vector<std::string>& warnings() const { return warnings_; }
+  // The Matryoshka renderer's frame buffers and knobs (chunk size, prefetching), for tests.
+  MatryoshkaWorkspace& workspace() { return workspace_; }
 
  private:
   Scene scene_;

@@ -364,7 +364,25 @@ void TreeQuery::metacell_entries(int array, uint64_t begin, uint64_t end) {
   x_high.resize(x_low.size());
   y_low.resize((edge + 1) * edge * edge);
   y_high.resize(y_low.size());
+  // A volume larger than RAM is read here at random: ask the kernel for the bricks of the entries
+  // a few ahead (one request per brick change, so a cached volume pays little), which keeps many
+  // reads in flight instead of one page fault at a time.
+  constexpr uint64_t kAhead = 32;
+  const Volume& volume = accessor_.volume();
+  uint64_t last_prefetched = ~0ull;
+  auto prefetch = [&](uint64_t k) {
+    uint64_t px, py, pz;
+    unpack(ref(array, k), px, py, pz);
+    if (px * edge >= cells_[0] || py * edge >= cells_[1] || pz * edge >= cells_[2]) return;
+    const uint64_t brick = grid.index(grid.brick_of(0, px * edge), grid.brick_of(1, py * edge), grid.brick_of(2, pz * edge));
+    if (brick != last_prefetched) {
+      volume.prefetch_brick(brick);
+      last_prefetched = brick;
+    }
+  };
+  for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
+    if (i + kAhead < end) prefetch(i + kAhead);
     uint64_t mx, my, mz;
     unpack(ref(array, i), mx, my, mz);
     const uint64_t x0 = mx * edge, y0 = my * edge, z0 = mz * edge;

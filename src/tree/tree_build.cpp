@@ -43,7 +43,7 @@ nlohmann::json TreeBuildReport::to_json() const {
   nlohmann::json j = {{"output", output}, {"tree", tree_variant_name(variant)}, {"cells", cells}, {"records", records},
           {"nodes", nodes}, {"buckets", buckets}, {"bytes", tree_bytes},
           {"bytes_per_cell", cells ? double(tree_bytes) / double(cells) : 0.0},
-          {"scatter_passes", scatter_passes}, {"memory_budget", memory_budget}, {"seconds", seconds},
+          {"scatter_passes", scatter_passes}, {"volume_passes", volume_passes}, {"memory_budget", memory_budget}, {"seconds", seconds},
           {"cells_per_second", seconds > 0 ? double(cells) / seconds : 0.0},
           {"peak_resident_bytes", peak_resident_bytes}, {"bytes_read", bytes_read}, {"bytes_written", bytes_written},
           {"storage_bytes_read", storage_bytes_read}};
@@ -329,9 +329,19 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   const uint64_t bricks = volume.grid().brick_count();
   volume.advise_sequential();
 
-  // Pass 1: counts per cursor.
+  // Pass 1: counts per cursor. When the records are much smaller than the volume and fit in half
+  // the budget (compact trees: 24 bytes per 512 cells), the pass keeps them and the scatter below
+  // reads them instead of the volume: one pass over a volume larger than RAM instead of two. For
+  // the paper's trees, whose records outweigh the voxels, re-reading the volume is cheaper.
+  uint64_t record_bound = 1;
+  for (int a = 0; a < 3; ++a) record_bound *= ctx.geometry.record_dims[a];
+  uint64_t volume_bytes = 0;
+  for (uint64_t b = 0; b < volume.grid().brick_count(); ++b) volume_bytes += volume.brick_entry(b).stored_bytes;
+  const bool keep_records = record_bound <= report.memory_budget / 2 / sizeof(Record) &&
+                            record_bound * sizeof(Record) <= volume_bytes / 4;
+  std::vector<std::vector<Record>> kept(keep_records ? bricks : 0);
   RecordContext counting_ctx = ctx;
-  counting_ctx.with_orders = false;
+  counting_ctx.with_orders = keep_records;
   std::vector<uint64_t> low_counts(map.low_cursors, 0), high_counts(map.high_cursors, 0);
   {
     Progress progress("preprocess: counting", bricks);
@@ -345,14 +355,16 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
     tbb::parallel_for(tbb::blocked_range<uint64_t>(0, bricks, 1), [&](const tbb::blocked_range<uint64_t>& range) {
       Local& local = locals.local();
       for (uint64_t brick = range.begin(); brick < range.end(); ++brick) {
-        records_for_brick(counting_ctx, brick, local.records);
-        for (const Record& r : local.records) {
+        std::vector<Record>& records = keep_records ? kept[brick] : local.records;
+        records_for_brick(counting_ctx, brick, records);
+        for (const Record& r : records) {
           uint32_t node;
           uint64_t lc, hc;
           map.cursors(r, node, lc, hc);
           ++local.low[lc];
           ++local.high[hc];
         }
+        if (keep_records) records.shrink_to_fit();
         progress.advance();
       }
     });
@@ -480,7 +492,9 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   const uint64_t per_entry = 2 * ref_bytes + (ordered ? 2 * kOrderBytes : 0);
   // The cursor copies plus a reserve for everything else (pipeline batches, buffers); the reserve
   // is capped at an eighth of the budget so small budgets still get usable windows.
-  const uint64_t fixed = (map.low_cursors + map.high_cursors) * 16 + std::min<uint64_t>(64ull << 20, report.memory_budget / 8);
+  const uint64_t kept_bytes = keep_records ? records * sizeof(Record) + bricks * sizeof(std::vector<Record>) : 0;
+  const uint64_t fixed = (map.low_cursors + map.high_cursors) * 16 + kept_bytes +
+                         std::min<uint64_t>(64ull << 20, report.memory_budget / 8);
   const uint64_t window_budget = report.memory_budget > fixed + (64 << 10) ? report.memory_budget - fixed : (64 << 10);
   const uint64_t window = std::max<uint64_t>(1024, window_budget / per_entry);
   const uint64_t passes = std::max<uint64_t>(1, (records + window - 1) / window);
@@ -498,7 +512,26 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
         high_orders.assign(n * kOrderBytes + 8, 0);
       }
       std::vector<uint64_t> low_next = low_position, high_next = high_position;
+      auto scatter = [&](const Record& r) {
+        uint32_t node;
+        uint64_t lc, hc;
+        map.cursors(r, node, lc, hc);
+        const uint64_t lp = low_next[lc]++, hp = high_next[hc]++;
+        if (lp >= w0 && lp < w1) {
+          store_uint(low_refs.data() + (lp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
+          if (ordered) store_uint(low_orders.data() + (lp - w0) * kOrderBytes, r.order_low, kOrderBytes);
+        }
+        if (hp >= w0 && hp < w1) {
+          store_uint(high_refs.data() + (hp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
+          if (ordered) store_uint(high_orders.data() + (hp - w0) * kOrderBytes, r.order_high, kOrderBytes);
+        }
+      };
       uint64_t next_brick = 0;
+      if (keep_records) next_brick = bricks;  // the pipeline below has nothing to read
+      for (uint64_t b = 0; keep_records && b < bricks; ++b) {
+        for (const Record& r : kept[b]) scatter(r);
+        progress.advance();
+      }
       struct Batch {
         uint64_t first = 0, count = 0;
         std::vector<std::vector<Record>> records;
@@ -527,20 +560,7 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
                                                }) &
               tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* batch) {
                 for (const auto& list : batch->records)
-                  for (const Record& r : list) {
-                    uint32_t node;
-                    uint64_t lc, hc;
-                    map.cursors(r, node, lc, hc);
-                    const uint64_t lp = low_next[lc]++, hp = high_next[hc]++;
-                    if (lp >= w0 && lp < w1) {
-                      store_uint(low_refs.data() + (lp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
-                      if (ordered) store_uint(low_orders.data() + (lp - w0) * kOrderBytes, r.order_low, kOrderBytes);
-                    }
-                    if (hp >= w0 && hp < w1) {
-                      store_uint(high_refs.data() + (hp - w0) * ref_bytes, r.ref, unsigned(ref_bytes));
-                      if (ordered) store_uint(high_orders.data() + (hp - w0) * kOrderBytes, r.order_high, kOrderBytes);
-                    }
-                  }
+                  for (const Record& r : list) scatter(r);
                 progress.advance(batch->count);
                 delete batch;
               }));
@@ -552,6 +572,7 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
       }
     }
   }
+  kept = {};
   low_refs = {};
   high_refs = {};
   low_orders = {};
@@ -585,7 +606,8 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   // passes read (every brick once per pass) and what reached the disk.
   uint64_t brick_bytes = 0;
   for (uint64_t b = 0; b < bricks; ++b) brick_bytes += volume.brick_entry(b).stored_bytes;
-  const uint64_t volume_passes = 1 + passes + (codes.exact() ? 0 : 1);
+  const uint64_t volume_passes = 1 + (keep_records ? 0 : passes) + (codes.exact() ? 0 : 1);
+  report.volume_passes = uint32_t(volume_passes);
   report.bytes_read = brick_bytes * volume_passes + (usage_after.bytes_read - usage_before.bytes_read);
   report.storage_bytes_read = usage_after.storage_bytes_read - usage_before.storage_bytes_read;
   report.bytes_written = out.bytes_written();

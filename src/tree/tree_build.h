@@ -29,6 +29,7 @@ struct TreeBuildReport {
   uint32_t metacell_edge = 0;  // compact trees
   uint64_t tree_bytes = 0;
   uint32_t scatter_passes = 0;
+  uint32_t volume_passes = 0;  // reads of the whole volume (1 when the records were kept in memory)
   uint64_t memory_budget = 0;
   double seconds = 0;
   uint64_t peak_resident_bytes = 0;
