@@ -46,7 +46,10 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         o.range_low = args->range[0];
         o.range_high = args->range[1];
       }
-      Volume volume(args->volume);
+      // Decompressed zstd bricks count against the budget too.
+      VolumeOpenOptions open_options;
+      open_options.cache_bytes = std::min<uint64_t>(256ull << 20, (o.memory_budget ? o.memory_budget : default_memory_budget()) / 8);
+      Volume volume(args->volume, open_options);
       const TreeBuildReport r = build_tree(volume, args->output, o);
       if (args->json) print_json(r.to_json());
       else

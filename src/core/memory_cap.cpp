@@ -469,6 +469,25 @@ nlohmann::json MemoryCapResult::to_json() const {
   return j;
 }
 
+uint64_t available_memory_bytes() {
+  const long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGESIZE);
+  uint64_t limit = pages > 0 && page > 0 ? uint64_t(pages) * uint64_t(page) : (4ull << 30);
+  for (const Mount& m : cgroup_mounts()) {
+    const bool v2 = m.type == "cgroup2";
+    if (!v2 && !has_token(m.super_options, "memory", ',')) continue;
+    const auto own = own_cgroup(v2 ? "" : "memory");
+    if (!own) continue;
+    auto dir = cgroup_directory(m, *own);
+    // Walk up to the mount point: the tightest limit on the way binds ("max" and the v1
+    // "unlimited" value read as no number, or as a number beyond RAM).
+    for (fs::path d = dir ? fs::path(*dir) : fs::path(); !d.empty(); d = d.parent_path()) {
+      if (const auto v = read_number((d / (v2 ? "memory.max" : "memory.limit_in_bytes")).string())) limit = std::min(limit, *v);
+      if (d == fs::path(m.point) || d == d.parent_path()) break;
+    }
+  }
+  return limit;
+}
+
 bool memory_cap_available(std::string* why) {
   const auto h = find_hierarchy(why);
   if (!h) return false;

@@ -59,6 +59,11 @@ MemoryCapResult run_with_memory_cap(const std::vector<std::string>& argv, const 
 // process: keep it to plain computation and allocation.
 MemoryCapResult run_with_memory_cap(const std::function<int()>& child, const MemoryCapOptions& options);
 
+// The memory this process may use: physical RAM, or less when the process sits in a memory cgroup
+// with a limit (its own or an ancestor's, v1 or v2). Defaults (tree budgets, brick caches) are
+// fractions of this, so a run inside a cap sizes itself to the cap instead of to the machine.
+uint64_t available_memory_bytes();
+
 // Drops the page cache held for `path` (after writing back its dirty pages), so the next reader
 // charges its reads to its own cgroup instead of finding them cached. Errors are ignored.
 void drop_page_cache(const std::string& path);

@@ -94,7 +94,7 @@ inline uint32_t active_mask16(const uint8_t* mn, const uint8_t* mx, __m128i lo, 
 // Scans rows of `row` cells; emit(row_index, x) for each active cell.
 template <typename T, typename Emit>
 uint64_t scan_typed(const T* mn, const T* mx, uint64_t n, uint64_t row, double q, Emit&& emit) {
-  T lo, hi;
+  T lo{}, hi{};
   bool possible;
   bounds<T>(q, lo, hi, possible);
   uint64_t count = 0;

@@ -27,17 +27,14 @@
 #include "core/parallel.h"
 #include "core/progress.h"
 #include "core/resource_usage.h"
+#include "core/memory_cap.h"
 #include "tree/cell_range.h"
 #include "tree/tree_shape.h"
 #include "tree/value_codes.h"
 
 namespace matryoshka {
 
-uint64_t default_memory_budget() {
-  const long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGESIZE);
-  if (pages <= 0 || page <= 0) return 1ull << 30;
-  return uint64_t(pages) * uint64_t(page) / 4;
-}
+uint64_t default_memory_budget() { return available_memory_bytes() / 4; }
 
 nlohmann::json TreeBuildReport::to_json() const {
   nlohmann::json j = {{"output", output}, {"tree", tree_variant_name(variant)}, {"cells", cells}, {"records", records},

@@ -15,7 +15,7 @@ namespace matryoshka {
 
 struct TreeBuildOptions {
   TreeVariant variant = TreeVariant::ordered;
-  uint64_t memory_budget = 0;  // 0 = a quarter of physical memory
+  uint64_t memory_budget = 0;  // 0 = default_memory_budget()
   int threads = 0;             // 0 = all cores
   uint32_t metacell_edge = 0;  // compact trees: cells per metacell edge (0 = kDefaultMetacellEdge)
   std::optional<double> range_low, range_high;  // keep only records active somewhere in [low, high]
@@ -40,6 +40,6 @@ struct TreeBuildReport {
 
 TreeBuildReport build_tree(const Volume& volume, const std::string& output, const TreeBuildOptions& options);
 
-uint64_t default_memory_budget();  // a quarter of physical memory
+uint64_t default_memory_budget();  // a quarter of the memory available (RAM, or the cgroup's limit)
 
 }  // namespace matryoshka

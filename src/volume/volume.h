@@ -25,7 +25,9 @@ struct BrickView {
 };
 
 struct VolumeOpenOptions {
-  uint64_t cache_bytes = 256ull << 20;  // bound on decompressed zstd bricks held at once
+  // Bound on decompressed zstd bricks held at once; 0 = an eighth of the memory available (RAM or
+  // the cgroup's limit), at most 256 MiB.
+  uint64_t cache_bytes = 0;
 };
 
 class Volume {
