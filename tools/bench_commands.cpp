@@ -39,7 +39,7 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--views", o->views, "Generic view directions")->capture_default_str();
     sub->add_option("--repeats", o->repeats, "Frames per view (median kept)")->capture_default_str();
     sub->add_option("--threads", o->threads, "Worker threads (0 = all cores)");
-    sub->add_option("--plot", o->plot, "Write a log-log plot of error against time (.svg)");
+    sub->add_option("--plot", o->plot, "Write a log-log plot of error against time (.png or .svg)");
     sub->add_option("--json", *json, "Write the JSON report here");
     commands.add(sub, [o, json] {
       const nlohmann::json report = run_accuracy_bench(*o);

@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "bench/bench_util.h"
+#include "bench/plot_canvas.h"
 #include "bench/render_bench.h"
 #include "core/error.h"
 #include "core/output_file.h"
@@ -158,24 +159,91 @@ nlohmann::json run_accuracy_bench(const AccuracyBenchOptions& o) {
   nlohmann::json report = {{"benchmark", "accuracy"}, {"machine", machine_facts()}, {"cases", case_list},
                            {"views", o.views}, {"size", o.size}, {"methods", method_list}};
   if (!o.plot.empty()) {
-    if (std::filesystem::path(o.plot).extension() != ".svg") throw Error("--plot writes SVG: give a .svg path", 2);
-    const std::string svg = accuracy_plot_svg(report);
-    OutputFile out(o.plot);
-    out.append(svg.data(), svg.size());
-    out.commit();
+    const std::string extension = std::filesystem::path(o.plot).extension().string();
+    if (extension == ".png") {
+      write_accuracy_plot_png(report, o.plot);
+    } else {
+      const std::string svg = accuracy_plot_svg(report);
+      OutputFile out(o.plot);
+      out.append(svg.data(), svg.size());
+      out.commit();
+    }
   }
   return report;
 }
 
-std::string accuracy_plot_svg(const nlohmann::json& report) {
-  const double w = 640, h = 420, left = 80, right = 30, top = 40, bottom = 60;
+namespace {
+// Decades spanned by the methods' times and errors: the axes of both plots.
+struct PlotRange {
+  double t0, t1, e0, e1;  // log10 bounds
+};
+PlotRange plot_range(const nlohmann::json& report) {
   double tmin = 1e300, tmax = 0, emin = 1e300, emax = 0;
   for (const auto& m : report["methods"]) {
     const double t = m["seconds_per_frame"], e = std::max(1e-16, m["mean_error"].get<double>());
     tmin = std::min(tmin, t), tmax = std::max(tmax, t), emin = std::min(emin, e), emax = std::max(emax, e);
   }
-  const double lt0 = std::floor(std::log10(tmin)), lt1 = std::ceil(std::log10(tmax)) + (tmin == tmax ? 1 : 0);
-  const double le0 = std::floor(std::log10(emin)), le1 = std::ceil(std::log10(emax)) + (emin == emax ? 1 : 0);
+  return {std::floor(std::log10(tmin)), std::ceil(std::log10(tmax)) + (tmin == tmax ? 1 : 0), std::floor(std::log10(emin)),
+          std::ceil(std::log10(emax)) + (emin == emax ? 1 : 0)};
+}
+}  // namespace
+
+void write_accuracy_plot_png(const nlohmann::json& report, const std::string& path) {
+  const double w = 800, h = 540, left = 100, right = 40, top = 56, bottom = 80;
+  const PlotRange r = plot_range(report);
+  auto X = [&](double t) { return left + (std::log10(t) - r.t0) / (r.t1 - r.t0) * (w - left - right); };
+  auto Y = [&](double e) { return h - bottom - (std::log10(std::max(1e-16, e)) - r.e0) / (r.e1 - r.e0) * (h - top - bottom); };
+  PlotCanvas c{uint32_t(w), uint32_t(h)};
+  const Rgb ink{0.1f, 0.1f, 0.1f}, grid{0.85f, 0.85f, 0.85f};
+  c.text(w / 2, 14, "hit position error against time per frame", ink, 2, 0);
+  for (double k = r.t0; k <= r.t1; ++k) {
+    c.line(X(std::pow(10, k)), top, X(std::pow(10, k)), h - bottom, grid);
+    c.text(X(std::pow(10, k)), h - bottom + 10, "1e" + std::to_string(int(k)) + " s", ink, 2, 0);
+  }
+  for (double k = r.e0; k <= r.e1; ++k) {
+    c.line(left, Y(std::pow(10, k)), w - right, Y(std::pow(10, k)), grid);
+    c.text(left - 8, Y(std::pow(10, k)) - 7, "1e" + std::to_string(int(k)), ink, 2, 1);
+  }
+  c.line(left, top, left, h - bottom, ink);
+  c.line(left, h - bottom, w - right, h - bottom, ink);
+  c.text(w / 2, h - 34, "seconds per frame (log)", ink, 2, 0);
+  c.text(left, top - 22, "mean error, cell widths (log)", ink, 2, -1);
+  // Minor ticks at 2 and 5 along the time axis, where a frame's time usually lies.
+  for (double k = r.t0; k < r.t1; ++k)
+    for (double f : {2.0, 5.0}) {
+      const double t = f * std::pow(10, k);
+      c.line(X(t), top, X(t), h - bottom, grid);
+      c.text(X(t), h - bottom + 10, format_number(f, 0) + "e" + std::to_string(int(k)), ink, 2, 0);
+    }
+  c.text(w - right, h - bottom - 20, "error 0 is drawn at 1e-16", Rgb{0.45f, 0.45f, 0.45f}, 1, 1);
+  const Rgb colours[] = {{0.8f, 0.2f, 0.2f}, {0.2f, 0.45f, 0.8f}, {0.2f, 0.6f, 0.3f}, {0.8f, 0.5f, 0.1f}, {0.5f, 0.3f, 0.7f}};
+  struct Label {
+    double x, y, label_y;
+    std::string text;
+    Rgb colour;
+  };
+  std::vector<Label> labels;
+  int k = 0;
+  for (const auto& m : report["methods"]) {
+    const double x = X(m["seconds_per_frame"]), y = Y(m["mean_error"]);
+    labels.push_back({x, y, y - 7, m["method"].get<std::string>() + " (missed " + std::to_string(m["missed_hits"].get<uint64_t>()) + ")",
+                      colours[k++ % 5]});
+  }
+  // Labels of points at similar errors would overprint: push each below the one above it.
+  std::sort(labels.begin(), labels.end(), [](const Label& a, const Label& b) { return a.y < b.y; });
+  for (size_t i = 1; i < labels.size(); ++i) labels[i].label_y = std::max(labels[i].label_y, labels[i - 1].label_y + 18);
+  for (const Label& l : labels) {
+    c.dot(l.x, l.y, 6, l.colour);
+    if (std::fabs(l.label_y - (l.y - 7)) > 1) c.line(l.x + 6, l.y, l.x + 14, l.label_y + 7, l.colour);
+    c.text(l.x + 16, l.label_y, l.text, l.colour, 2, -1);
+  }
+  c.write(path);
+}
+
+std::string accuracy_plot_svg(const nlohmann::json& report) {
+  const double w = 640, h = 420, left = 80, right = 30, top = 40, bottom = 60;
+  const PlotRange r = plot_range(report);
+  const double lt0 = r.t0, lt1 = r.t1, le0 = r.e0, le1 = r.e1;
   auto X = [&](double t) { return left + (std::log10(t) - lt0) / (lt1 - lt0) * (w - left - right); };
   auto Y = [&](double e) { return h - bottom - (std::log10(std::max(1e-16, e)) - le0) / (le1 - le0) * (h - top - bottom); };
   std::ostringstream s;

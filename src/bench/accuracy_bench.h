@@ -16,7 +16,7 @@ struct AccuracyBenchOptions {
   uint32_t views = 4;
   int repeats = 3;
   int threads = 0;
-  std::string plot;                  // .svg path
+  std::string plot;                  // .png or .svg path (by extension; anything else gets SVG)
   std::string scratch_directory = "/tmp/matryoshka-bench";
 };
 
@@ -24,5 +24,7 @@ nlohmann::json run_accuracy_bench(const AccuracyBenchOptions& options);
 
 // A log-log scatter of mean error against seconds per frame, one labelled point per method.
 std::string accuracy_plot_svg(const nlohmann::json& report);
+// The same plot as a PNG (built-in raster font, no plotting library).
+void write_accuracy_plot_png(const nlohmann::json& report, const std::string& path);
 
 }  // namespace matryoshka

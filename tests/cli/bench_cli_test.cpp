@@ -1,0 +1,101 @@
+// The benchmarks end to end through the real binary, on volumes small enough to run in a second:
+// their JSON contracts, the agreement every timed structure must show with its baseline, and the
+// plot files. Speed itself is not asserted here (that is what the benchmarks are for).
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "test_support.h"
+
+namespace matryoshka {
+namespace {
+
+using testing::run_cli;
+using testing::ScratchDirectory;
+
+nlohmann::json read_json(const std::string& path) {
+  std::ifstream in(path);
+  return nlohmann::json::parse(in);
+}
+
+std::vector<unsigned char> read_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::vector<unsigned char>(std::istreambuf_iterator<char>(in), {});
+}
+
+uint32_t big_endian32(const std::vector<unsigned char>& b, size_t at) {
+  return uint32_t(b[at]) << 24 | uint32_t(b[at + 1]) << 16 | uint32_t(b[at + 2]) << 8 | b[at + 3];
+}
+
+TEST(BenchCli, TreesReportsEveryStructureAndEachDeliversTheTableScansCells) {
+  ScratchDirectory dir;
+  ASSERT_EQ(run_cli("generate noise --dims 40 36 30 -o " + dir.path("n.vol")).exit_code, 0);
+  const auto r = run_cli("bench trees " + dir.path("n.vol") + " --repeats 1 --scratch " + dir.path("scratch") + " --json " +
+                         dir.path("t.json"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(r.err.find("delivered"), std::string::npos) << "a tree disagreed with the table scan: " << r.err;
+  const auto j = read_json(dir.path("t.json"));
+  ASSERT_EQ(j["volumes"].size(), 1u);
+  const auto& structures = j["volumes"][0]["structures"];
+  uint64_t table_active = 0;
+  std::vector<std::string> trees;
+  for (const auto& s : structures) {
+    if (s["structure"] == "brute force: per-cell min/max table") table_active = s["active_cells"].get<uint64_t>();
+    if (!s.contains("tree")) continue;
+    trees.push_back(s["tree"]);
+    for (const char* key : {"bytes", "bytes_per_cell", "build_seconds", "queries", "total_seconds", "tested_per_active"})
+      EXPECT_TRUE(s.contains(key)) << key << " in " << s.dump();
+    EXPECT_EQ(s["queries"].get<uint64_t>(), 256u);
+    EXPECT_GE(s["tested_per_active"].get<double>(), 1.0);
+  }
+  EXPECT_EQ(trees, (std::vector<std::string>{"normal", "grouped", "ordered", "compact"}));
+  EXPECT_GT(table_active, 0u);
+  for (const auto& s : structures) {
+    if (s.contains("tree")) {
+      EXPECT_EQ(s["active_cells"].get<uint64_t>(), table_active) << s["tree"];
+    }
+  }
+}
+
+TEST(BenchCli, AccuracyJsonContractExactHasNoMissesAndPlotsArePngAndSvg) {
+  ScratchDirectory dir;
+  ASSERT_EQ(run_cli("generate marschner-lobb --dims 24 24 24 -o " + dir.path("m.vol")).exit_code, 0);
+  const auto r = run_cli("bench accuracy " + dir.path("m.vol") + " --iso 128 --size 48 --views 1 --repeats 1 --json " +
+                         dir.path("a.json") + " --plot " + dir.path("a.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = read_json(dir.path("a.json"));
+  std::vector<std::string> methods;
+  for (const auto& m : j["methods"]) {
+    methods.push_back(m["method"]);
+    for (const char* key : {"method", "seconds_per_frame", "mean_error", "max_error", "missed_hits", "false_hits", "psnr"})
+      EXPECT_TRUE(m.contains(key)) << key << " in " << m.dump();
+    if (m["method"] == "exact") {
+      EXPECT_EQ(m["missed_hits"].get<uint64_t>(), 0u);
+      EXPECT_EQ(m["false_hits"].get<uint64_t>(), 0u);
+      EXPECT_LE(m["max_error"].get<double>(), 1e-6);
+    }
+  }
+  EXPECT_EQ(methods, (std::vector<std::string>{"exact", "marmitt", "neubauer", "linear", "march"}));
+  // The PNG: signature, then an IHDR of the plot's size.
+  const auto png = read_bytes(dir.path("a.png"));
+  ASSERT_GT(png.size(), 33u);
+  const unsigned char signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  EXPECT_TRUE(std::equal(signature, signature + 8, png.begin()));
+  EXPECT_EQ(std::string(png.begin() + 12, png.begin() + 16), "IHDR");
+  EXPECT_EQ(big_endian32(png, 16), 800u);
+  EXPECT_EQ(big_endian32(png, 20), 540u);
+  // The same report as SVG names every method.
+  ASSERT_EQ(run_cli("bench accuracy " + dir.path("m.vol") + " --iso 128 --size 32 --views 1 --repeats 1 --plot " + dir.path("a.svg"))
+                .exit_code,
+            0);
+  std::ifstream svg(dir.path("a.svg"));
+  const std::string text((std::istreambuf_iterator<char>(svg)), {});
+  EXPECT_EQ(text.rfind("<svg", 0), 0u);
+  for (const std::string& m : methods) EXPECT_NE(text.find(m), std::string::npos) << m;
+}
+
+}  // namespace
+}  // namespace matryoshka
