@@ -1,8 +1,11 @@
 // Value ranges of cells and 2x2x2 groups read from a brick: the one definition of "a cell's min
 // and max" (over its 8 corner voxels) that trees, queries and brute force all share.
 #pragma once
+#include <emmintrin.h>
+
 #include <algorithm>
 #include <cstdint>
+#include <cstring>
 
 #include "volume/volume.h"
 
@@ -89,6 +92,48 @@ inline void read_group(const BrickView& view, uint64_t lx, uint64_t ly, uint64_t
     out.cells[c] = {std::min(lo_y[dz][dy][dx], lo_y[dz + 1][dy][dx]), std::max(hi_y[dz][dy][dx], hi_y[dz + 1][dy][dx])};
     out.valid |= uint8_t(1u << c);
   }
+}
+
+// u8 groups of 8 whole cells, vectorised: bit k of the result is set when cell k (k = dx + 2 dy +
+// 4 dz) has min <= low and max >= high. `p` is the group's first voxel; the 3x3x3 voxels are read
+// as nine 3-byte rows and reduced with byte-wise min/max along x, y, then z in SSE registers,
+// which is what makes the grouped trees' per-entry test cheap for the common 8-bit volumes.
+// `four_byte_rows`: each row may be read as 4 bytes (the fourth lies inside the brick).
+inline uint32_t full_group_active_mask_u8(const uint8_t* p, uint64_t row, uint64_t slice, bool four_byte_rows,
+                                          uint8_t low, uint8_t high) {
+  auto load_row = [&](const uint8_t* r) -> int {
+    uint32_t v;
+    if (four_byte_rows) {
+      std::memcpy(&v, r, 4);
+    } else {
+      uint16_t two;
+      std::memcpy(&two, r, 2);
+      v = uint32_t(two) | uint32_t(r[2]) << 16;
+    }
+    return int(v);
+  };
+  __m128i lo_y[3], hi_y[3];
+  for (int z = 0; z < 3; ++z) {
+    const uint8_t* s = p + z * slice;
+    // Lanes are the three rows of slice z; bytes 0, 1 of a lane become the x-pairs (0,1), (1,2).
+    const __m128i r = _mm_setr_epi32(load_row(s), load_row(s + row), load_row(s + 2 * row), 0);
+    const __m128i shifted = _mm_srli_epi32(r, 8);
+    const __m128i lo_x = _mm_min_epu8(r, shifted), hi_x = _mm_max_epu8(r, shifted);
+    // Lanes 0 and 1 become the row pairs (0,1) and (1,2).
+    lo_y[z] = _mm_min_epu8(lo_x, _mm_srli_si128(lo_x, 4));
+    hi_y[z] = _mm_max_epu8(hi_x, _mm_srli_si128(hi_x, 4));
+  }
+  const __m128i q_low = _mm_set1_epi8(char(low)), q_high = _mm_set1_epi8(char(high)), zero = _mm_setzero_si128();
+  uint32_t mask = 0;
+  for (int dz = 0; dz < 2; ++dz) {
+    const __m128i mn = _mm_min_epu8(lo_y[dz], lo_y[dz + 1]), mx = _mm_max_epu8(hi_y[dz], hi_y[dz + 1]);
+    // min <= low  <=>  saturating min - low == 0;  max >= high  <=>  high - max == 0.
+    const __m128i ok = _mm_and_si128(_mm_cmpeq_epi8(_mm_subs_epu8(mn, q_low), zero),
+                                     _mm_cmpeq_epi8(_mm_subs_epu8(q_high, mx), zero));
+    const uint32_t m = uint32_t(_mm_movemask_epi8(ok));  // bit 4 dy + dx
+    mask |= ((m & 3u) | ((m >> 2) & 0xCu)) << (4 * dz);
+  }
+  return mask;
 }
 
 }  // namespace matryoshka

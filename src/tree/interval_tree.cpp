@@ -259,6 +259,9 @@ class TreeQuery {
   QueryStats stats_;
 };
 
+// Volumes up to this size are taken to stay in the CPU caches during a query (no prefetching).
+constexpr uint64_t kCacheResidentBytes = 32ull << 20;
+
 template <typename T>
 void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   if (begin >= end) return;
@@ -289,10 +292,12 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   }
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
   if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
-  // Entries are sorted by value, not position, so each group is a likely cache miss: ask for the
-  // voxels of a group a few entries ahead while this one is tested.
+  // Entries are sorted by value, not position, so in a volume larger than the CPU caches each
+  // group is a likely cache miss: ask for the voxels of a group a few entries ahead while this one
+  // is tested. (In a volume that fits the caches the request only costs time.)
   constexpr uint64_t kAhead = 12;
   const Volume& volume = accessor_.volume();
+  const bool prefetching = volume.file_size() > kCacheResidentBytes;
   const uint64_t vs = sizeof(T);
   auto prefetch = [&](uint64_t k) {
     uint64_t gx, gy, gz;
@@ -310,9 +315,10 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
       __builtin_prefetch(p + (k2 * slice + 2 * row) * vs);
     }
   };
-  for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
+  if (prefetching)
+    for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
-    if (i + kAhead < end) prefetch(i + kAhead);
+    if (prefetching && i + kAhead < end) prefetch(i + kAhead);
     uint64_t gx, gy, gz;
     unpack(ref(array, i), gx, gy, gz);
     const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
@@ -322,6 +328,22 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
     const BrickCells<T> cells(b);
     const uint64_t lx = x - b.origin[0], ly = y - b.origin[1], lz = z - b.origin[2];
     const bool has[3] = {x + 1 < cells_[0], y + 1 < cells_[1], z + 1 < cells_[2]};
+    if constexpr (std::is_same_v<T, uint8_t>) {
+      // Whole u8 groups: all eight cells at once in SSE registers, cheaper than walking the
+      // order bytes cell by cell, so both grouped and ordered trees take this path.
+      if (has[0] && has[1] && has[2]) {
+        stats_.cells_tested += 8;
+        if (iso.never) continue;
+        const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
+        for (uint32_t m = full_group_active_mask_u8(b.data + lz * slice + ly * row + lx, row, slice, lx + 3 < row, iso.low,
+                                                    iso.high);
+             m; m &= m - 1) {
+          const uint32_t c = uint32_t(__builtin_ctz(m));
+          emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
+        }
+        continue;
+      }
+    }
     const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
     if (ordered) {
       uint32_t packed = order(array, i);
