@@ -39,7 +39,10 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       if (!parse_tree_variant(args->tree, o.variant))
         throw Error("unknown tree '" + args->tree + "': expected normal, grouped, ordered or compact", 2);
       if (args->metacell && o.variant != TreeVariant::compact) throw Error("--metacell applies to --tree compact only", 2);
-      o.metacell_edge = args->metacell;
+      const uint32_t e = args->metacell;
+      if (e && (e < kMinMetacellEdge || e > kMaxMetacellEdge || (e & (e - 1))))
+        throw Error("--metacell " + std::to_string(e) + ": expected a power of two in 4..64", 2);
+      o.metacell_edge = e;
       o.memory_budget = args->memory;
       o.threads = args->threads;
       if (!args->range.empty()) {

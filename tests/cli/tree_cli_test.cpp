@@ -100,16 +100,19 @@ TEST(TreeCli, PreprocessQueryInfoForEveryVariant) {
   std::vector<uint64_t> expected;
   for (double q : isovalues) expected.push_back(count_active(volume, q));
   ASSERT_GT(expected[2], 0u);
-  for (const std::string variant : {"normal", "grouped", "ordered"}) {
+  for (const std::string variant : {"normal", "grouped", "ordered", "compact"}) {
     SCOPED_TRACE(variant);
     const std::string tree = dir.path(variant + ".tree");
-    const CommandResult built = run_cli("preprocess " + vol + " -o " + tree + " --tree " + variant + " --json");
+    // Compact: metacells of 4^3 cells here (the bricks are 8), 5 x 5 x 4 of them.
+    const std::string extra = variant == "compact" ? " --metacell 4" : "";
+    const CommandResult built = run_cli("preprocess " + vol + " -o " + tree + " --tree " + variant + extra + " --json");
     ASSERT_EQ(built.exit_code, 0) << built.err;
     const auto report = nlohmann::json::parse(built.out);
     for (const char* key : {"cells", "records", "bytes", "seconds", "peak_resident_bytes", "bytes_read", "bytes_written"})
       ASSERT_TRUE(report.contains(key)) << key << " missing in " << report.dump();
     EXPECT_EQ(report["cells"], cells);
-    EXPECT_EQ(report["records"], variant == "normal" ? cells : uint64_t(10 * 9 * 7));
+    EXPECT_EQ(report["records"], variant == "normal" ? cells : variant == "compact" ? uint64_t(5 * 5 * 4) : uint64_t(10 * 9 * 7));
+    if (variant == "compact") EXPECT_EQ(report["metacell_edge"], 4);
     EXPECT_EQ(report["bytes"], fs::file_size(tree));
     EXPECT_GE(report["seconds"].get<double>(), 0.0);
     EXPECT_GT(report["peak_resident_bytes"].get<uint64_t>(), 0u);
@@ -136,6 +139,14 @@ TEST(TreeCli, PreprocessQueryInfoForEveryVariant) {
     EXPECT_EQ(ij["bytes"], fs::file_size(tree));
     EXPECT_DOUBLE_EQ(ij["bytes_per_cell"].get<double>(), double(fs::file_size(tree)) / double(cells));
     EXPECT_EQ(run_cli("info " + tree + " --verify --json").exit_code, 0);
+  }
+  // --metacell: only for compact trees, and only powers of two in 4..64.
+  const std::string bad = dir.path("bad.tree");
+  for (const std::string args : {" --tree ordered --metacell 8", " --tree compact --metacell 6", " --tree compact --metacell 128"}) {
+    const CommandResult r = run_cli("preprocess " + vol + " -o " + bad + args);
+    EXPECT_EQ(r.exit_code, 2) << args << ": " << r.err;
+    EXPECT_NE(r.err.find("--metacell"), std::string::npos) << r.err;
+    EXPECT_FALSE(fs::exists(bad));
   }
 }
 
