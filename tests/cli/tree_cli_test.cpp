@@ -112,7 +112,9 @@ TEST(TreeCli, PreprocessQueryInfoForEveryVariant) {
       ASSERT_TRUE(report.contains(key)) << key << " missing in " << report.dump();
     EXPECT_EQ(report["cells"], cells);
     EXPECT_EQ(report["records"], variant == "normal" ? cells : variant == "compact" ? uint64_t(5 * 5 * 4) : uint64_t(10 * 9 * 7));
-    if (variant == "compact") EXPECT_EQ(report["metacell_edge"], 4);
+    if (variant == "compact") {
+      EXPECT_EQ(report["metacell_edge"], 4);
+    }
     EXPECT_EQ(report["bytes"], fs::file_size(tree));
     EXPECT_GE(report["seconds"].get<double>(), 0.0);
     EXPECT_GT(report["peak_resident_bytes"].get<uint64_t>(), 0u);
