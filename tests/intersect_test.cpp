@@ -39,7 +39,9 @@ int reference_roots(const RayCase& c, double out[3]) {
 void expect_exact_matches_reference(const RayCase& c, const std::string& label, int expected_roots = -1) {
   double e[3], r[3];
   const int ne = roots_of(IntersectionMethod::exact, c, e), nr = reference_roots(c, r);
-  if (expected_roots >= 0) EXPECT_EQ(nr, expected_roots) << label << " (reference)";
+  if (expected_roots >= 0) {
+    EXPECT_EQ(nr, expected_roots) << label << " (reference)";
+  }
   ASSERT_EQ(ne, nr) << label;
   const double cell_per_unit = length(c.direction);  // s in ray-parameter units -> local cell widths
   for (int i = 0; i < ne; ++i) EXPECT_LE(std::fabs(e[i] - r[i]) * cell_per_unit, 1e-6) << label << " root " << i;

@@ -71,7 +71,10 @@ OutputFile::OutputFile(const std::string& target_path) : target_(target_path) {
   const fs::path directory = target.has_parent_path() ? target.parent_path() : fs::path(".");
   std::error_code ec;
   if (!fs::is_directory(directory, ec)) fail(target_path, "output directory does not exist");
-  std::string pattern = (directory / ("." + target.filename().string() + ".tmp.XXXXXX")).string();
+  std::string name = ".";  // built by appending: GCC 12 warns (-Wrestrict) on "." + string
+  name += target.filename().string();
+  name += ".tmp.XXXXXX";
+  std::string pattern = (directory / name).string();
   std::vector<char> buffer(pattern.begin(), pattern.end());
   buffer.push_back(0);
   fd_ = ::mkstemp(buffer.data());
