@@ -28,7 +28,7 @@ struct MatryoshkaWorkspace {
   std::vector<CellVisit> ready;                   // the previous chunk, drawn while `order`'s bricks load
   std::vector<uint8_t> brick_requested;           // bricks prefetched this frame
   bool prefetch_next_frame = false;               // set after a frame that took major page faults
-  size_t chunk_visits = size_t(1) << 19;          // traversal visits drawn per chunk (16 bytes each)
+  size_t chunk_visits = size_t(1) << 16;          // traversal visits drawn per chunk (16 bytes each)
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace);
