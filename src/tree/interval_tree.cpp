@@ -259,9 +259,6 @@ class TreeQuery {
   QueryStats stats_;
 };
 
-// Volumes up to this size are taken to stay in the CPU caches during a query (no prefetching).
-constexpr uint64_t kCacheResidentBytes = 32ull << 20;
-
 template <typename T>
 void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   if (begin >= end) return;
@@ -292,33 +289,28 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   }
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
   if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
-  // Entries are sorted by value, not position, so in a volume larger than the CPU caches each
-  // group is a likely cache miss: ask for the voxels of a group a few entries ahead while this one
-  // is tested. (In a volume that fits the caches the request only costs time.)
+  // Entries are sorted by value, not position, so each group is a likely cache miss: ask for the
+  // voxels of a group a few entries ahead while this one is tested.
   constexpr uint64_t kAhead = 12;
-  const Volume& volume = accessor_.volume();
-  const bool prefetching = volume.file_size() > kCacheResidentBytes;
   const uint64_t vs = sizeof(T);
   auto prefetch = [&](uint64_t k) {
     uint64_t gx, gy, gz;
     unpack(ref(array, k), gx, gy, gz);
     const uint64_t px = 2 * gx, py = 2 * gy, pz = 2 * gz;
     if (px >= cells_[0] || py >= cells_[1] || pz >= cells_[2]) return;
-    const uint64_t bx = grid.brick_of(0, px), by = grid.brick_of(1, py), bz = grid.brick_of(2, pz);
-    const uint8_t* base = volume.raw_brick_address(grid.index(bx, by, bz));
-    if (!base) return;
-    const auto e = grid.extent(bx, by, bz);
-    const uint64_t row = e[0], slice = uint64_t(e[0]) * e[1];
-    const uint8_t* p = base + ((pz - bz * grid.edge) * slice + (py - by * grid.edge) * row + (px - bx * grid.edge)) * vs;
+    // Through the accessor: the brick is needed a few entries from now anyway, and its view
+    // (address, extent) is then one slot lookup away.
+    const BrickView& pb = accessor_.get(grid.brick_of(0, px), grid.brick_of(1, py), grid.brick_of(2, pz));
+    const uint64_t row = pb.extent[0], slice = uint64_t(pb.extent[0]) * pb.extent[1];
+    const uint8_t* p = pb.data + ((pz - pb.origin[2]) * slice + (py - pb.origin[1]) * row + (px - pb.origin[0])) * vs;
     for (int k2 = 0; k2 < 3; ++k2) {
       __builtin_prefetch(p + k2 * slice * vs);
       __builtin_prefetch(p + (k2 * slice + 2 * row) * vs);
     }
   };
-  if (prefetching)
-    for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
+  for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
-    if (prefetching && i + kAhead < end) prefetch(i + kAhead);
+    if (i + kAhead < end) prefetch(i + kAhead);
     uint64_t gx, gy, gz;
     unpack(ref(array, i), gx, gy, gz);
     const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
