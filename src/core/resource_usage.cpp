@@ -26,6 +26,11 @@ ResourceUsage current_resource_usage() {
   return usage;
 }
 
+uint64_t major_page_faults() {
+  struct rusage ru;
+  return getrusage(RUSAGE_SELF, &ru) == 0 ? uint64_t(ru.ru_majflt) : 0;
+}
+
 double now_seconds() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }

@@ -12,6 +12,9 @@ struct ResourceUsage {
 };
 
 ResourceUsage current_resource_usage();
+// Page faults that had to read from storage so far (getrusage ru_majflt): one system call, cheap
+// enough to sample every frame, unlike current_resource_usage (which also reads /proc).
+uint64_t major_page_faults();
 
 // Wall-clock seconds since an arbitrary epoch (steady clock).
 double now_seconds();

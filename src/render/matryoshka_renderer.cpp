@@ -3,13 +3,13 @@
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 
-#include <sys/resource.h>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
 #include "render/renderers.h"
+
+#include "core/resource_usage.h"
 
 namespace matryoshka {
 
@@ -68,11 +68,6 @@ Hull project_unit_cube(const Camera& camera) {
 
 }  // namespace
 
-uint64_t major_page_faults() {
-  struct rusage u;
-  return ::getrusage(RUSAGE_SELF, &u) == 0 ? uint64_t(u.ru_majflt) : 0;
-}
-
 void reset_image(Image& image, uint32_t width, uint32_t height) {
   if (image.width != width || image.height != height) {
     image = Image(width, height);
@@ -109,6 +104,22 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   FrameStats total;
   tbb::enumerable_thread_specific<FrameStats> local_stats;
   const double eps = 1e-9;
+  // Pixel bounds [x0, x1] x [y0, y1] of tile t, and whether every pixel of a rectangle is opaque:
+  // shared by the per-cell occlusion test and the layer-level one.
+  struct TileRect {
+    int32_t x0, y0, x1, y1;
+    uint32_t pixels() const { return uint32_t((x1 - x0 + 1) * (y1 - y0 + 1)); }
+  };
+  auto tile_rect = [&](uint64_t t) {
+    const int32_t x0 = int32_t(t % tiles_x) * kTile, y0 = int32_t(t / tiles_x) * kTile;
+    return TileRect{x0, y0, std::min<int32_t>(x0 + kTile, camera.width) - 1, std::min<int32_t>(y0 + kTile, camera.height) - 1};
+  };
+  auto all_opaque = [&](int32_t i0, int32_t i1, int32_t j0, int32_t j1) {
+    for (int32_t j = j0; j <= j1; ++j)
+      for (int32_t i = i0; i <= i1; ++i)
+        if (image.pixel(i, j)[3] < scene.opaque_threshold) return false;
+    return true;
+  };
   // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
   // every tile (and pixel) sees the same front-to-back sequence as with the whole order at once,
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
@@ -138,25 +149,16 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         if (tiles[t].empty()) return;
         FrameStats& st = local_stats.local();
         CellShader<T> shader(volume, camera, scene);
-        const int32_t tx0 = int32_t(t % tiles_x) * kTile, ty0 = int32_t(t / tiles_x) * kTile;
-        const int32_t tx1 = std::min<int32_t>(tx0 + kTile, camera.width) - 1, ty1 = std::min<int32_t>(ty0 + kTile, camera.height) - 1;
+        const TileRect r = tile_rect(t);
         uint32_t opaque = opaque_pixels[t];
-        const uint32_t tile_pixels = uint32_t((tx1 - tx0 + 1) * (ty1 - ty0 + 1));
+        const uint32_t tile_pixels = r.pixels();
         for (const ProjectedCell& p : tiles[t]) {
           if (opaque == tile_pixels) {
             ++st.cells_culled;
             continue;
           }
-          const int32_t i0 = std::max(p.i0, tx0), i1 = std::min(p.i1, tx1), j0 = std::max(p.j0, ty0), j1 = std::min(p.j1, ty1);
-          // Occlusion test over the bounding box.
-          bool all_opaque = true;
-          for (int32_t j = j0; j <= j1 && all_opaque; ++j)
-            for (int32_t i = i0; i <= i1; ++i)
-              if (image.pixel(i, j)[3] < scene.opaque_threshold) {
-                all_opaque = false;
-                break;
-              }
-          if (all_opaque) {
+          const int32_t i0 = std::max(p.i0, r.x0), i1 = std::min(p.i1, r.x1), j0 = std::max(p.j0, r.y0), j1 = std::min(p.j1, r.y1);
+          if (all_opaque(i0, i1, j0, j1)) {  // occlusion test over the bounding box
             ++st.cells_culled;
             continue;
           }
@@ -216,8 +218,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   };
   // Layer-level occlusion: before layer l, test the pixels under the bounding rectangle of all
   // cells from layer l inwards; a stale buffer (cells still pending) only makes the test more
-  // conservative, never wrong.
-  // True when every pixel centre under the projection's bounding rectangle of `box` is opaque.
+  // conservative, never wrong. True when every pixel centre under the rectangle is opaque.
   auto box_is_covered = [&](const CellBox& box) {
     double a_min = 1e300, a_max = -1e300, b_min = 1e300, b_max = -1e300;
     for (int k = 0; k < 8; ++k) {
@@ -233,12 +234,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     for (uint32_t ty = uint32_t(j0) / kTile; ty <= uint32_t(j1) / kTile; ++ty)
       for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
         const uint64_t t = uint64_t(ty) * tiles_x + tx;
-        const int32_t tx0 = int32_t(tx * kTile), ty0 = int32_t(ty * kTile);
-        const int32_t tx1 = std::min<int32_t>(tx0 + kTile, camera.width) - 1, ty1 = std::min<int32_t>(ty0 + kTile, camera.height) - 1;
-        if (opaque_pixels[t] == uint32_t((tx1 - tx0 + 1) * (ty1 - ty0 + 1))) continue;
-        for (int32_t j = std::max(j0, ty0); j <= std::min(j1, ty1); ++j)
-          for (int32_t i = std::max(i0, tx0); i <= std::min(i1, tx1); ++i)
-            if (image.pixel(i, j)[3] < scene.opaque_threshold) return false;
+        const TileRect r = tile_rect(t);
+        if (opaque_pixels[t] == r.pixels()) continue;
+        if (!all_opaque(std::max(i0, r.x0), std::min(i1, r.x1), std::max(j0, r.y0), std::min(j1, r.y1))) return false;
       }
     return true;
   };
