@@ -39,10 +39,7 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       if (!parse_tree_variant(args->tree, o.variant))
         throw Error("unknown tree '" + args->tree + "': expected normal, grouped, ordered or compact", 2);
       if (args->metacell && o.variant != TreeVariant::compact) throw Error("--metacell applies to --tree compact only", 2);
-      const uint32_t e = args->metacell;
-      if (e && (e < kMinMetacellEdge || e > kMaxMetacellEdge || (e & (e - 1))))
-        throw Error("--metacell " + std::to_string(e) + ": expected a power of two in 4..64", 2);
-      o.metacell_edge = e;
+      o.metacell_edge = args->metacell;  // validated by build_tree
       o.memory_budget = args->memory;
       o.threads = args->threads;
       if (!args->range.empty()) {
@@ -51,7 +48,7 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       }
       // Decompressed zstd bricks count against the budget too.
       VolumeOpenOptions open_options;
-      open_options.cache_bytes = std::min<uint64_t>(256ull << 20, (o.memory_budget ? o.memory_budget : default_memory_budget()) / 8);
+      open_options.cache_bytes = brick_cache_bytes_for(o.memory_budget ? o.memory_budget : default_memory_budget());
       Volume volume(args->volume, open_options);
       const TreeBuildReport r = build_tree(volume, args->output, o);
       if (args->json) print_json(r.to_json());

@@ -301,9 +301,11 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   uint32_t metacell_edge = 0;
   if (options.variant == TreeVariant::compact) {
     metacell_edge = options.metacell_edge ? options.metacell_edge : kDefaultMetacellEdge;
-    if (metacell_edge < kMinMetacellEdge || metacell_edge > kMaxMetacellEdge || (metacell_edge & (metacell_edge - 1)))
-      fail(output, "--metacell " + std::to_string(metacell_edge) + ": expected a power of two in " +
-                       std::to_string(kMinMetacellEdge) + ".." + std::to_string(kMaxMetacellEdge));
+    // A usage error (exit code 2), raised before any file is created.
+    if (!valid_metacell_edge(metacell_edge))
+      throw Error(output + ": --metacell " + std::to_string(metacell_edge) + ": expected a power of two in " +
+                      std::to_string(kMinMetacellEdge) + ".." + std::to_string(kMaxMetacellEdge),
+                  2);
     // A metacell must lie inside one brick; a volume with smaller bricks gets smaller metacells.
     if (metacell_edge > volume.grid().edge) {
       if (volume.grid().edge < kMinMetacellEdge)
@@ -332,8 +334,8 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   // the paper's trees, whose records outweigh the voxels, re-reading the volume is cheaper.
   uint64_t record_bound = 1;
   for (int a = 0; a < 3; ++a) record_bound *= ctx.geometry.record_dims[a];
-  uint64_t volume_bytes = 0;
-  for (uint64_t b = 0; b < volume.grid().brick_count(); ++b) volume_bytes += volume.brick_entry(b).stored_bytes;
+  uint64_t volume_bytes = 0;  // stored bytes of all bricks: what one pass over the volume reads
+  for (uint64_t b = 0; b < bricks; ++b) volume_bytes += volume.brick_entry(b).stored_bytes;
   const bool keep_records = record_bound <= report.memory_budget / 2 / sizeof(Record) &&
                             record_bound * sizeof(Record) <= volume_bytes / 4;
   std::vector<std::vector<Record>> kept(keep_records ? bricks : 0);
@@ -523,44 +525,46 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
           if (ordered) store_uint(high_orders.data() + (hp - w0) * kOrderBytes, r.order_high, kOrderBytes);
         }
       };
-      uint64_t next_brick = 0;
-      if (keep_records) next_brick = bricks;  // the pipeline below has nothing to read
-      for (uint64_t b = 0; keep_records && b < bricks; ++b) {
-        for (const Record& r : kept[b]) scatter(r);
-        progress.advance();
+      if (keep_records) {
+        for (uint64_t b = 0; b < bricks; ++b) {
+          for (const Record& r : kept[b]) scatter(r);
+          progress.advance();
+        }
+      } else {
+        uint64_t next_brick = 0;
+        struct Batch {
+          uint64_t first = 0, count = 0;
+          std::vector<std::vector<Record>> records;
+        };
+        const uint64_t per_batch = 8;
+        tbb::parallel_pipeline(
+            4,
+            tbb::make_filter<void, Batch*>(tbb::filter_mode::serial_in_order,
+                                           [&](tbb::flow_control& fc) -> Batch* {
+                                             if (next_brick >= bricks) {
+                                               fc.stop();
+                                               return nullptr;
+                                             }
+                                             auto* batch = new Batch;
+                                             batch->first = next_brick;
+                                             batch->count = std::min(per_batch, bricks - next_brick);
+                                             next_brick += batch->count;
+                                             return batch;
+                                           }) &
+                tbb::make_filter<Batch*, Batch*>(tbb::filter_mode::parallel,
+                                                 [&](Batch* batch) {
+                                                   batch->records.resize(batch->count);
+                                                   for (uint64_t i = 0; i < batch->count; ++i)
+                                                     records_for_brick(ctx, batch->first + i, batch->records[i]);
+                                                   return batch;
+                                                 }) &
+                tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* batch) {
+                  for (const auto& list : batch->records)
+                    for (const Record& r : list) scatter(r);
+                  progress.advance(batch->count);
+                  delete batch;
+                }));
       }
-      struct Batch {
-        uint64_t first = 0, count = 0;
-        std::vector<std::vector<Record>> records;
-      };
-      const uint64_t per_batch = 8;
-      tbb::parallel_pipeline(
-          4,
-          tbb::make_filter<void, Batch*>(tbb::filter_mode::serial_in_order,
-                                         [&](tbb::flow_control& fc) -> Batch* {
-                                           if (next_brick >= bricks) {
-                                             fc.stop();
-                                             return nullptr;
-                                           }
-                                           auto* batch = new Batch;
-                                           batch->first = next_brick;
-                                           batch->count = std::min(per_batch, bricks - next_brick);
-                                           next_brick += batch->count;
-                                           return batch;
-                                         }) &
-              tbb::make_filter<Batch*, Batch*>(tbb::filter_mode::parallel,
-                                               [&](Batch* batch) {
-                                                 batch->records.resize(batch->count);
-                                                 for (uint64_t i = 0; i < batch->count; ++i)
-                                                   records_for_brick(ctx, batch->first + i, batch->records[i]);
-                                                 return batch;
-                                               }) &
-              tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* batch) {
-                for (const auto& list : batch->records)
-                  for (const Record& r : list) scatter(r);
-                progress.advance(batch->count);
-                delete batch;
-              }));
       out.write_at(h.sections[kSectionLowRefs].offset + w0 * ref_bytes, low_refs.data(), n * ref_bytes);
       out.write_at(h.sections[kSectionHighRefs].offset + w0 * ref_bytes, high_refs.data(), n * ref_bytes);
       if (ordered) {
@@ -601,11 +605,9 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   report.peak_resident_bytes = usage_after.peak_resident_bytes;
   // The volume is read through the map, which /proc/self/io does not count: report what the
   // passes read (every brick once per pass) and what reached the disk.
-  uint64_t brick_bytes = 0;
-  for (uint64_t b = 0; b < bricks; ++b) brick_bytes += volume.brick_entry(b).stored_bytes;
   const uint64_t volume_passes = 1 + (keep_records ? 0 : passes) + (codes.exact() ? 0 : 1);
   report.volume_passes = uint32_t(volume_passes);
-  report.bytes_read = brick_bytes * volume_passes + (usage_after.bytes_read - usage_before.bytes_read);
+  report.bytes_read = volume_bytes * volume_passes + (usage_after.bytes_read - usage_before.bytes_read);
   report.storage_bytes_read = usage_after.storage_bytes_read - usage_before.storage_bytes_read;
   report.bytes_written = out.bytes_written();
   return report;

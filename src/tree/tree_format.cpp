@@ -122,10 +122,10 @@ TreeHeader decode_tree_header(const uint8_t* p, uint64_t available, const std::s
   // Bytes 464..467 were reserved in minor 0; from minor 1 they hold metacell_edge.
   h.metacell_edge = h.version_minor >= 1 ? load_le<uint32_t>(p + kOffMetacellEdge) : 0;
   if (h.variant == TreeVariant::compact) {
-    const uint32_t e = h.metacell_edge;
-    if (e < kMinMetacellEdge || e > kMaxMetacellEdge || (e & (e - 1)))
+    if (!valid_metacell_edge(h.metacell_edge))
       fail_format(file, "metacell_edge", kOffMetacellEdge,
-                  "a power of two in " + str(kMinMetacellEdge) + ".." + str(kMaxMetacellEdge) + " for a compact tree", str(e));
+                  "a power of two in " + str(kMinMetacellEdge) + ".." + str(kMaxMetacellEdge) + " for a compact tree",
+                  str(h.metacell_edge));
   } else if (h.metacell_edge != 0) {
     fail_format(file, "metacell_edge", kOffMetacellEdge, "0 unless the tree is compact", str(h.metacell_edge));
   }

@@ -23,6 +23,9 @@ enum class TreeVariant : uint32_t { normal = 1, grouped = 2, ordered = 3, compac
 // Compact trees index metacells of E x E x E cells, E a power of two in this range and at most the
 // volume's brick edge (so a metacell's cells lie in one brick).
 constexpr uint32_t kMinMetacellEdge = 4, kMaxMetacellEdge = 64, kDefaultMetacellEdge = 8;
+constexpr bool valid_metacell_edge(uint32_t e) {
+  return e >= kMinMetacellEdge && e <= kMaxMetacellEdge && (e & (e - 1)) == 0;
+}
 const char* tree_variant_name(TreeVariant variant);
 bool parse_tree_variant(const std::string& name, TreeVariant& out);
 

@@ -54,7 +54,7 @@ Volume::Volume(const std::string& path, const VolumeOpenOptions& options) : file
   verified_ = std::make_unique<std::atomic<uint8_t>[]>(header_.brick_count);
   for (uint64_t i = 0; i < header_.brick_count; ++i) verified_[i].store(0, std::memory_order_relaxed);
   cache_ = std::make_unique<BrickCache>(options.cache_bytes ? options.cache_bytes
-                                                            : std::min<uint64_t>(256ull << 20, available_memory_bytes() / 8));
+                                                            : brick_cache_bytes_for(available_memory_bytes()));
 }
 
 Volume::~Volume() = default;

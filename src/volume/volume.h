@@ -24,9 +24,14 @@ struct BrickView {
   std::shared_ptr<const void> keep_alive;    // holds a decompressed brick in memory
 };
 
+// The zstd brick cache a process with `memory_bytes` to spend gets: an eighth, at most 256 MiB.
+inline uint64_t brick_cache_bytes_for(uint64_t memory_bytes) {
+  return memory_bytes / 8 < (256ull << 20) ? memory_bytes / 8 : (256ull << 20);
+}
+
 struct VolumeOpenOptions {
-  // Bound on decompressed zstd bricks held at once; 0 = an eighth of the memory available (RAM or
-  // the cgroup's limit), at most 256 MiB.
+  // Bound on decompressed zstd bricks held at once; 0 = brick_cache_bytes_for(the memory available:
+  // RAM or the cgroup's limit).
   uint64_t cache_bytes = 0;
 };
 
