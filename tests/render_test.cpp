@@ -206,6 +206,34 @@ TEST(Render, ChunkedAndPrefetchedFramesEqualOneChunk) {
   }
 }
 
+// Layer-level occlusion leaves out whole inner layers only when what they could show is already
+// covered: a filled noise scene where it triggers renders to the same bytes without it.
+TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "n", Field::noise, {128, 128, 128});
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = {parse_surface("30")};
+  Scene without = scene;
+  without.layer_culling = false;
+  RenderSession culled(scene), full(without);
+  uint64_t skipped = 0;
+  for (double azimuth : {30.0, 120.0, 210.0, 300.0}) {
+    CameraSpec camera;
+    camera.azimuth = azimuth;
+    camera.width = camera.height = 256;
+    const FrameResult a = culled.render(camera), b = full.render(camera);
+    EXPECT_EQ(a.image.rgba, b.image.rgba) << azimuth;
+    EXPECT_EQ(a.image.depth, b.image.depth) << azimuth;
+    EXPECT_EQ(b.stats.layers_skipped, 0u);
+    if (a.stats.entries_skipped > 0) {
+      EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled, b.stats.cells_visited + b.stats.cells_culled) << azimuth;
+    }
+    skipped += a.stats.entries_skipped;
+  }
+  EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
+}
+
 TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
   ScratchDirectory dir;
   const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});

@@ -178,8 +178,8 @@ uint64_t MatryoshkaLayers::entries_from(uint64_t first) const {
   return inner_entries_[std::min(first, layers_)];
 }
 
-uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
-                                    const std::function<bool(uint64_t layer)>& enter) const {
+void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
+                                const std::function<bool(uint64_t layer)>& enter) const {
   if (!finished_) throw Error("internal: layers traversed before finish()");
   const int near_x = d.x >= 0 ? kPlaneXLow : kPlaneXHigh, far_x = near_x ^ 1;
   const int near_y = d.y >= 0 ? kPlaneYLow : kPlaneYHigh, far_y = near_y ^ 1;
@@ -210,7 +210,6 @@ uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<c
     if (batch.size() > 8192) flush();
   }
   flush();
-  return inner_end;
 }
 
 }  // namespace matryoshka

@@ -60,8 +60,8 @@ class MatryoshkaLayers {
   // Layer-level occlusion (the paper's future work): when `enter` is given it is called before
   // the near planes of each layer l, after every earlier visit has been delivered; returning false
   // skips layer l and everything inside it (their near and far planes), because all of it lies in
-  // layer l's box. Returns the first skipped layer (layer_count() when none was).
-  uint64_t traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
+  // layer l's box.
+  void traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
                     const std::function<bool(uint64_t layer)>& enter = {}) const;
   // (cell, surface) entries of layers [first, layer_count()) (after finish()): what skipping from
   // `first` leaves out.
