@@ -30,6 +30,7 @@ void register_tree_commands(CLI::App& app, CommandSet& commands);
 void register_render_commands(CLI::App& app, CommandSet& commands);
 void register_bench_commands(CLI::App& app, CommandSet& commands);
 void register_info_command(CLI::App& app, CommandSet& commands);
+void register_view_command(CLI::App& app, CommandSet& commands);  // when built with the viewer
 
 // Prints JSON to stdout (pretty) — the one way commands emit --json.
 void print_json(const nlohmann::json& value);

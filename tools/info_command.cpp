@@ -74,6 +74,9 @@ void register_commands(CLI::App& app, CommandSet& commands) {
   register_tree_commands(app, commands);
   register_render_commands(app, commands);
   register_bench_commands(app, commands);
+#ifdef MATRYOSHKA_HAVE_VIEW
+  register_view_command(app, commands);
+#endif
 }
 
 }  // namespace matryoshka

@@ -5,13 +5,33 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <memory>
 
 namespace matryoshka {
 namespace {
 std::atomic<bool> g_enabled{true};
+std::mutex g_observer_mutex;
+std::shared_ptr<const ProgressObserver> g_observer;  // copied out under the mutex, called outside it
+
+std::shared_ptr<const ProgressObserver> current_observer() {
+  std::lock_guard<std::mutex> lock(g_observer_mutex);
+  return g_observer;
 }
+}  // namespace
 
 void Progress::set_enabled(bool enabled) { g_enabled.store(enabled); }
+
+ProgressObserver Progress::set_observer(ProgressObserver observer) {
+  std::lock_guard<std::mutex> lock(g_observer_mutex);
+  ProgressObserver previous = g_observer ? *g_observer : ProgressObserver();
+  g_observer = observer ? std::make_shared<const ProgressObserver>(std::move(observer)) : nullptr;
+  return previous;
+}
+
+void Progress::notify(double fraction) {
+  const auto observer = current_observer();
+  if (observer && !(*observer)(label_, fraction)) cancelled_.store(true);
+}
 
 Progress::Progress(std::string label, uint64_t total)
     : label_(std::move(label)), total_(total ? total : 1) {
@@ -22,9 +42,14 @@ Progress::Progress(std::string label, uint64_t total)
 Progress::~Progress() { finish(); }
 
 void Progress::advance(uint64_t amount) {
-  done_.fetch_add(amount, std::memory_order_relaxed);
-  if (!active_) return;
+  const uint64_t done = done_.fetch_add(amount, std::memory_order_relaxed) + amount;
   const auto now = std::chrono::steady_clock::now();
+  const int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(now - start_).count();
+  int64_t last = last_notify_ns_.load(std::memory_order_relaxed);
+  if (now_ns - last >= 100'000'000 && last_notify_ns_.compare_exchange_strong(last, now_ns))
+    notify(std::min(1.0, double(done) / total_));
+  if (cancelled_.load(std::memory_order_relaxed)) throw Cancelled(label_);
+  if (!active_) return;
   if (now - last_draw_ < std::chrono::milliseconds(100)) return;
   std::unique_lock<std::mutex> lock(draw_mutex_, std::try_to_lock);
   if (!lock.owns_lock()) return;
@@ -44,6 +69,8 @@ void Progress::draw(bool final_line) {
 void Progress::finish() {
   if (finished_) return;
   finished_ = true;
+  // The observer hears the real fraction: a meter unwound by an error did not finish its work.
+  if (!cancelled_.load()) notify(std::min(1.0, double(done_.load()) / total_));
   if (active_) {
     std::lock_guard<std::mutex> lock(draw_mutex_);
     done_.store(total_);

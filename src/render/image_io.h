@@ -18,6 +18,9 @@ struct Image {
 
 // Composites over `background` (straight RGBA) and writes an 8-bit RGBA PNG.
 void write_png(const std::string& path, const Image& image, const float background[4]);
+// The bytes write_png writes (compression_level -1: zlib's default, as the files have; 0-9 to trade
+// size for speed, e.g. for frames sent to a viewer).
+std::vector<uint8_t> encode_png(const Image& image, const float background[4], int compression_level = -1);
 // 8-bit RGBA after compositing, as written to the PNG (for tests and comparisons).
 std::vector<uint8_t> to_rgba8(const Image& image, const float background[4]);
 // Single-channel PFM ("Pf"), little-endian, rows bottom to top as the format requires.

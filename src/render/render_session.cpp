@@ -1,6 +1,7 @@
 #include "render/render_session.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 
@@ -15,19 +16,41 @@ std::string default_tree_for_volume(const std::string& volume_path) {
   return p.string();
 }
 
+namespace {
+void check_surface_count(size_t count) {
+  if (count == 0) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
+  if (count > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
+}
+}  // namespace
+
 RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
-  if (scene_.surfaces.empty()) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
-  if (scene_.surfaces.size() > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
+  check_surface_count(scene_.surfaces.size());
   if (scene_.volume_path.empty()) throw Error("the scene names no volume", 2);
-  volume_ = std::make_unique<Volume>(scene_.volume_path);
+  volume_ = std::make_shared<const Volume>(scene_.volume_path);
   if (scene_.renderer == RendererKind::matryoshka) {
     if (scene_.tree_path.empty()) scene_.tree_path = default_tree_for_volume(scene_.volume_path);
     if (!std::filesystem::exists(scene_.tree_path))
       throw Error(scene_.tree_path + ": no tree file; build one with 'matryoshka preprocess " + scene_.volume_path +
                   " -o " + scene_.tree_path + "'");
-    tree_ = std::make_unique<IntervalTree>(scene_.tree_path);
-    tree_->check_volume(*volume_);
+    tree_ = std::make_shared<const IntervalTree>(scene_.tree_path);
   }
+  check_scene();
+}
+
+RenderSession::RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree)
+    : scene_(std::move(scene)), volume_(std::move(volume)), tree_(std::move(tree)) {
+  check_surface_count(scene_.surfaces.size());
+  if (!volume_) throw Error("a render session needs a volume", 2);
+  scene_.volume_path = volume_->path();
+  if (scene_.renderer == RendererKind::matryoshka) {
+    if (!tree_) throw Error(volume_->path() + ": the Matryoshka renderer needs a tree", 2);
+    scene_.tree_path = tree_->path();
+  }
+  check_scene();
+}
+
+void RenderSession::check_scene() {
+  if (tree_) tree_->check_volume(*volume_);
   for (const Surface& s : scene_.surfaces) {
     if (!std::isfinite(s.isovalue)) throw Error("isovalue must be finite", 2);
     if (s.isovalue < volume_->header().value_min || s.isovalue > volume_->header().value_max) {
@@ -42,8 +65,9 @@ RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
 RenderSession::~RenderSession() = default;
 
 void RenderSession::set_surfaces(std::vector<Surface> surfaces) {
-  if (surfaces.empty()) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
-  if (surfaces.size() > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
+  check_surface_count(surfaces.size());
+  for (const Surface& s : surfaces)
+    if (!std::isfinite(s.isovalue)) throw Error("isovalue must be finite", 2);
   scene_.surfaces = std::move(surfaces);
   if (scene_.renderer == RendererKind::matryoshka) prepared_ = false;  // the macrocell grid does not depend on them
 }

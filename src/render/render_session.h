@@ -28,6 +28,10 @@ class RenderSession {
  public:
   // Opens the scene's volume and (for the Matryoshka renderer) its tree; checks they belong together.
   explicit RenderSession(Scene scene);
+  // A session over a volume and tree that are already open, shared with other sessions (the
+  // viewer's connections): the mapped files and the zstd brick cache exist once. `tree` may be
+  // null for the ray-casting renderers.
+  RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree);
   ~RenderSession();
 
   const Scene& scene() const { return scene_; }
@@ -37,6 +41,9 @@ class RenderSession {
   // Changes the isosurfaces of an open session: the volume and tree stay mapped, the next frame
   // re-queries (what an interactive user pays when moving an isovalue slider).
   void set_surfaces(std::vector<Surface> surfaces);
+  // The intersection method only changes how cells are drawn: the layers stay.
+  void set_method(IntersectionMethod method) { scene_.method = method; }
+  bool prepared() const { return prepared_; }
   FrameResult render(const CameraSpec& camera);
   // Renders into `result`, reusing its image memory (for orbits and benchmarks).
   void render(const CameraSpec& camera, FrameResult& result);
@@ -51,8 +58,9 @@ class RenderSession {
 
  private:
   Scene scene_;
-  std::unique_ptr<Volume> volume_;
-  std::unique_ptr<IntervalTree> tree_;
+  void check_scene();
+  std::shared_ptr<const Volume> volume_;
+  std::shared_ptr<const IntervalTree> tree_;
   std::unique_ptr<MatryoshkaLayers> layers_;
   std::unique_ptr<MacrocellGrid> macrocells_;
   MatryoshkaWorkspace workspace_;
