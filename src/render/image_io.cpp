@@ -53,7 +53,11 @@ std::vector<uint8_t> encode_png(const Image& image, const float background[4], i
     throw Error("libpng failed while encoding a frame");
   }
   png_set_write_fn(png, &bytes, png_append, png_flush_output);
-  if (compression_level >= 0) png_set_compression_level(png, compression_level);
+  if (compression_level >= 0) {
+    // The fast path (frames for a viewer): one cheap filter instead of libpng's per-row search.
+    png_set_compression_level(png, compression_level);
+    png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_SUB);
+  }
   png_set_IHDR(png, info, image.width, image.height, 8, PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE,
                PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
   png_write_info(png, info);
