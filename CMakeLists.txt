@@ -14,6 +14,7 @@ option(MATRYOSHKA_NATIVE "Tune for this machine's CPU (-march=native); off for s
 option(MATRYOSHKA_WITH_OPENVDB "Build the OpenVDB importer" ON)
 option(MATRYOSHKA_WITH_HDF5 "Build the HDF5 importer" ON)
 option(MATRYOSHKA_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(MATRYOSHKA_WITH_PYTHON "Build the Python module (when pybind11 and Python are found)" ON)
 
 if(MATRYOSHKA_NATIVE)
   set(arch_flags -march=native)
@@ -109,4 +110,8 @@ if(MATRYOSHKA_BUILD_TESTS)
   add_dependencies(matryoshka_tests matryoshka)
   include(GoogleTest)
   gtest_discover_tests(matryoshka_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+endif()
+
+if(MATRYOSHKA_WITH_PYTHON)
+  add_subdirectory(python)
 endif()

@@ -74,10 +74,8 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
         job.scene.surfaces.clear();
         for (const auto& iso : args->isos) job.scene.surfaces.push_back(parse_surface(iso));
         if (args->isos.size() > 1) {
-          static const std::array<float, 3> palette[] = {{0.92f, 0.78f, 0.58f}, {0.85f, 0.25f, 0.2f}, {0.3f, 0.55f, 0.9f},
-                                                          {0.4f, 0.8f, 0.4f}, {0.9f, 0.85f, 0.3f}, {0.7f, 0.4f, 0.85f}};
           for (size_t i = 0; i < args->isos.size(); ++i)
-            if (args->isos[i].find(':') == std::string::npos) job.scene.surfaces[i].color = palette[i % 6];
+            if (args->isos[i].find(':') == std::string::npos) job.scene.surfaces[i].color = palette_color(i);
         }
       }
       if (!args->view.empty()) {

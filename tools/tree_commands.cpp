@@ -46,11 +46,7 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         o.range_low = args->range[0];
         o.range_high = args->range[1];
       }
-      // Decompressed zstd bricks count against the budget too.
-      VolumeOpenOptions open_options;
-      open_options.cache_bytes = brick_cache_bytes_for(o.memory_budget ? o.memory_budget : default_memory_budget());
-      Volume volume(args->volume, open_options);
-      const TreeBuildReport r = build_tree(volume, args->output, o);
+      const TreeBuildReport r = build_tree_file(args->volume, args->output, o);
       if (args->json) print_json(r.to_json());
       else
         std::fprintf(stderr, "wrote %s: %s tree, %llu records, %.3f bytes/cell, %.2fs (%.1f M cells/s), peak RSS %.1f MiB\n",

@@ -9,17 +9,29 @@
 namespace matryoshka {
 namespace {
 std::atomic<bool> g_enabled{true};
-}
+thread_local std::shared_ptr<const Progress::Observer> t_observer;
+}  // namespace
 
 void Progress::set_enabled(bool enabled) { g_enabled.store(enabled); }
 
+Progress::ObserverScope::ObserverScope(Observer observer) : previous_(std::move(t_observer)) {
+  t_observer = observer ? std::make_shared<const Observer>(std::move(observer)) : nullptr;
+}
+Progress::ObserverScope::~ObserverScope() { t_observer = std::move(previous_); }
+
 Progress::Progress(std::string label, uint64_t total)
-    : label_(std::move(label)), total_(total ? total : 1) {
-  active_ = g_enabled.load() && ::isatty(2);
+    : label_(std::move(label)), total_(total ? total : 1), observer_(t_observer) {
+  draw_to_terminal_ = !observer_ && g_enabled.load() && ::isatty(2);
+  active_ = observer_ || draw_to_terminal_;
   start_ = last_draw_ = std::chrono::steady_clock::now();
 }
 
-Progress::~Progress() { finish(); }
+Progress::~Progress() {
+  try {
+    finish();
+  } catch (...) {  // an observer that throws while the stack unwinds is ignored
+  }
+}
 
 void Progress::advance(uint64_t amount) {
   done_.fetch_add(amount, std::memory_order_relaxed);
@@ -33,6 +45,10 @@ void Progress::advance(uint64_t amount) {
 }
 
 void Progress::draw(bool final_line) {
+  if (observer_) {
+    (*observer_)(label_, std::min(done_.load(), total_), total_);
+    return;
+  }
   const double fraction = std::min(1.0, static_cast<double>(done_.load()) / total_);
   const double elapsed =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();

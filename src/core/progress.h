@@ -1,8 +1,11 @@
-// A one-line progress meter on stderr, shown only when stderr is a terminal.
+// A one-line progress meter on stderr, shown only when stderr is a terminal; or, for library
+// callers (the Python module), reported to an observer instead.
 #pragma once
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <mutex>
 #include <string>
 
@@ -17,6 +20,21 @@ class Progress {
 
   static void set_enabled(bool enabled);  // e.g. --quiet
 
+  // Receives (label, done, total) at most 10 times a second and once at the end, from whichever
+  // thread advances the meter. It may throw to abort the work (the exception propagates out of
+  // advance()). Each meter takes the observer of the thread that creates it, set by ObserverScope.
+  using Observer = std::function<void(const std::string& label, uint64_t done, uint64_t total)>;
+  class ObserverScope {
+   public:
+    explicit ObserverScope(Observer observer);  // for meters created on this thread while alive
+    ~ObserverScope();
+    ObserverScope(const ObserverScope&) = delete;
+    ObserverScope& operator=(const ObserverScope&) = delete;
+
+   private:
+    std::shared_ptr<const Observer> previous_;
+  };
+
  private:
   void draw(bool final_line);
   std::string label_;
@@ -25,7 +43,9 @@ class Progress {
   std::chrono::steady_clock::time_point start_;
   std::chrono::steady_clock::time_point last_draw_;
   std::mutex draw_mutex_;
+  std::shared_ptr<const Observer> observer_;
   bool active_;
+  bool draw_to_terminal_;
   bool finished_ = false;
 };
 

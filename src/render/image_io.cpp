@@ -35,23 +35,25 @@ std::vector<uint8_t> to_rgba8(const Image& image, const float bg[4]) {
 }
 
 namespace {
-void png_write_to_output(png_structp png, png_bytep data, png_size_t length) {
-  static_cast<OutputFile*>(png_get_io_ptr(png))->append(data, length);
+void png_write_to_bytes(png_structp png, png_bytep data, png_size_t length) {
+  auto* bytes = static_cast<std::vector<uint8_t>*>(png_get_io_ptr(png));
+  bytes->insert(bytes->end(), data, data + length);
 }
 void png_flush_output(png_structp) {}
 }  // namespace
 
-void write_png(const std::string& path, const Image& image, const float background[4]) {
+std::vector<uint8_t> encode_png(const Image& image, const float background[4]) {
   const std::vector<uint8_t> pixels = to_rgba8(image, background);
-  OutputFile out(path);
+  std::vector<uint8_t> bytes;
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
   png_infop info = png ? png_create_info_struct(png) : nullptr;
-  if (!png || !info) fail(path, "libpng initialisation failed");
+  if (!png || !info) throw Error("libpng initialisation failed");
   if (setjmp(png_jmpbuf(png))) {
     png_destroy_write_struct(&png, &info);
-    fail(path, "libpng failed while writing");
+    throw Error("libpng failed while encoding a " + std::to_string(image.width) + "x" + std::to_string(image.height) +
+                " image");
   }
-  png_set_write_fn(png, &out, png_write_to_output, png_flush_output);
+  png_set_write_fn(png, &bytes, png_write_to_bytes, png_flush_output);
   png_set_IHDR(png, info, image.width, image.height, 8, PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE,
                PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
   png_write_info(png, info);
@@ -59,6 +61,18 @@ void write_png(const std::string& path, const Image& image, const float backgrou
     png_write_row(png, const_cast<png_bytep>(pixels.data() + uint64_t(j) * image.width * 4));
   png_write_end(png, nullptr);
   png_destroy_write_struct(&png, &info);
+  return bytes;
+}
+
+void write_png(const std::string& path, const Image& image, const float background[4]) {
+  std::vector<uint8_t> bytes;
+  try {
+    bytes = encode_png(image, background);
+  } catch (const Error& e) {
+    fail(path, e.what());
+  }
+  OutputFile out(path);
+  out.append(bytes.data(), bytes.size());
   out.commit();
 }
 

@@ -18,6 +18,8 @@ struct Image {
 
 // Composites over `background` (straight RGBA) and writes an 8-bit RGBA PNG.
 void write_png(const std::string& path, const Image& image, const float background[4]);
+// The PNG file write_png writes, as bytes (for notebooks that show a frame without a file).
+std::vector<uint8_t> encode_png(const Image& image, const float background[4]);
 // 8-bit RGBA after compositing, as written to the PNG (for tests and comparisons).
 std::vector<uint8_t> to_rgba8(const Image& image, const float background[4]);
 // Single-channel PFM ("Pf"), little-endian, rows bottom to top as the format requires.

@@ -48,6 +48,23 @@ void RenderSession::set_surfaces(std::vector<Surface> surfaces) {
   if (scene_.renderer == RendererKind::matryoshka) prepared_ = false;  // the macrocell grid does not depend on them
 }
 
+void RenderSession::set_scene(const Scene& scene) {
+  if (scene.renderer != scene_.renderer)
+    throw Error(std::string("an open session renders with ") + renderer_name(scene_.renderer) + ", not " +
+                    renderer_name(scene.renderer) + ": open a new session",
+                2);
+  // The layers depend on the isovalues only: new colours or opacities reuse them.
+  const bool same_isovalues =
+      scene.surfaces.size() == scene_.surfaces.size() &&
+      std::equal(scene.surfaces.begin(), scene.surfaces.end(), scene_.surfaces.begin(),
+                 [](const Surface& a, const Surface& b) { return a.isovalue == b.isovalue; });
+  if (!same_isovalues) set_surfaces(scene.surfaces);
+  Scene next = scene;
+  next.volume_path = scene_.volume_path;
+  next.tree_path = scene_.tree_path;
+  scene_ = std::move(next);
+}
+
 void RenderSession::prepare() {
   if (prepared_) return;
   active_cells_.assign(scene_.surfaces.size(), 0);
@@ -101,6 +118,11 @@ double median(std::vector<double> v) {
 nlohmann::json run_render_job(const RenderJob& job) {
   RenderSession session(job.scene);
   for (const auto& w : session.warnings()) std::fprintf(stderr, "matryoshka: warning: %s\n", w.c_str());
+  return run_render_job(session, job);
+}
+
+nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, FrameResult* first_frame) {
+  session.set_scene(job.scene);
   session.prepare();
   std::vector<CameraSpec> views;
   if (job.orbit_frames == 0) {
@@ -130,15 +152,17 @@ nlohmann::json run_render_job(const RenderJob& job) {
       camera_json = f.camera.to_json();
       if (!job.png_path.empty()) write_png(job.png_path, f.image, job.scene.background.data());
       if (!job.depth_path.empty()) write_pfm(job.depth_path, f.image.depth, f.image.width, f.image.height);
+      if (first_frame && views.size() > 1) *first_frame = f;
     }
   }
+  if (first_frame && views.size() == 1) *first_frame = std::move(f);
   uint64_t active_total = 0;
   for (uint64_t a : session.active_cells()) active_total += a;
   const Volume& v = session.volume();
   uint64_t active_bytes = active_total * 8 * voxel_size(v.type());
-  return {{"renderer", renderer_name(job.scene.renderer)},
-          {"volume", job.scene.volume_path},
-          {"tree", job.scene.tree_path},
+  return {{"renderer", renderer_name(session.scene().renderer)},
+          {"volume", session.scene().volume_path},
+          {"tree", session.scene().tree_path},
           {"image", job.png_path},
           {"width", job.scene.camera.width},
           {"height", job.scene.camera.height},

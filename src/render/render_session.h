@@ -37,6 +37,9 @@ class RenderSession {
   // Changes the isosurfaces of an open session: the volume and tree stay mapped, the next frame
   // re-queries (what an interactive user pays when moving an isovalue slider).
   void set_surfaces(std::vector<Surface> surfaces);
+  // Takes a new scene for an open session: surfaces (re-queried only when they changed), shading,
+  // background, method, culling. The volume, tree and renderer must stay those it was opened with.
+  void set_scene(const Scene& scene);
   FrameResult render(const CameraSpec& camera);
   // Renders into `result`, reusing its image memory (for orbits and benchmarks).
   void render(const CameraSpec& camera, FrameResult& result);
@@ -73,5 +76,8 @@ struct RenderJob {
 
 // Renders the job, writes the PNG (first frame) and depth, and returns the JSON report.
 nlohmann::json run_render_job(const RenderJob& job);
+// The same in an open session (its scene is set to the job's first), so layers are kept between
+// jobs; the first frame is also left in `first_frame` when given (the Python module's frames).
+nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, FrameResult* first_frame = nullptr);
 
 }  // namespace matryoshka

@@ -31,6 +31,12 @@ const std::array<float, 3> kPalette[] = {{0.92f, 0.78f, 0.58f}, {0.85f, 0.25f, 0
                                          {0.4f, 0.8f, 0.4f},    {0.9f, 0.85f, 0.3f}, {0.7f, 0.4f, 0.85f}};
 }
 
+std::array<float, 3> palette_color(size_t index) {
+  static const std::array<float, 3> palette[] = {{0.92f, 0.78f, 0.58f}, {0.85f, 0.25f, 0.2f}, {0.3f, 0.55f, 0.9f},
+                                                  {0.4f, 0.8f, 0.4f},   {0.9f, 0.85f, 0.3f},  {0.7f, 0.4f, 0.85f}};
+  return palette[index % 6];
+}
+
 Surface parse_surface(const std::string& text) {
   Surface s;
   const auto colon = text.find(':');

@@ -42,6 +42,8 @@ struct Scene {
   bool layer_culling = true;
 };
 
+// The colour the CLI gives surface `index` of several when the user names none.
+std::array<float, 3> palette_color(size_t index);
 // Parses "56" or "56:r,g,b,a" (components in [0, 1]).
 Surface parse_surface(const std::string& text);
 // Reads a scene file (paths inside it are relative to the file); throws Error naming the field.

@@ -283,6 +283,15 @@ void make_buckets(const std::vector<std::pair<uint32_t, uint64_t>>& code_counts,
 
 }  // namespace
 
+TreeBuildReport build_tree_file(const std::string& volume_path, const std::string& output,
+                                const TreeBuildOptions& options) {
+  VolumeOpenOptions open_options;
+  open_options.cache_bytes =
+      brick_cache_bytes_for(options.memory_budget ? options.memory_budget : default_memory_budget());
+  Volume volume(volume_path, open_options);
+  return build_tree(volume, output, options);
+}
+
 TreeBuildReport build_tree(const Volume& volume, const std::string& output, const TreeBuildOptions& options) {
   const double start_time = now_seconds();
   const ResourceUsage usage_before = current_resource_usage();

@@ -39,6 +39,10 @@ struct TreeBuildReport {
 };
 
 TreeBuildReport build_tree(const Volume& volume, const std::string& output, const TreeBuildOptions& options);
+// `matryoshka preprocess VOLUME -o OUTPUT`: opens the volume with its zstd brick cache counted
+// against the budget (decompressed bricks are memory too), then builds.
+TreeBuildReport build_tree_file(const std::string& volume_path, const std::string& output,
+                                const TreeBuildOptions& options);
 
 uint64_t default_memory_budget();  // a quarter of the memory available (RAM, or the cgroup's limit)
 

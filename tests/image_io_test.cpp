@@ -1,0 +1,44 @@
+// PNG encoding: encode_png is the file write_png writes, and libpng decodes it to to_rgba8's pixels.
+#include <gtest/gtest.h>
+#include <png.h>
+
+#include <fstream>
+#include <iterator>
+#include <vector>
+
+#include "render/image_io.h"
+#include "test_support.h"
+
+namespace matryoshka {
+namespace {
+
+TEST(ImageIo, EncodedPngIsTheWrittenFileAndDecodesToTheCompositedPixels) {
+  Image image(7, 5);
+  for (uint64_t p = 0; p < 35; ++p) {
+    const float a = float(p % 5) / 4.0f;
+    image.rgba[4 * p + 0] = a * float(p % 7) / 6.0f;
+    image.rgba[4 * p + 1] = a * 0.5f;
+    image.rgba[4 * p + 2] = a * float(p) / 34.0f;
+    image.rgba[4 * p + 3] = a;
+  }
+  const float background[4] = {0.1f, 0.2f, 0.3f, 0.5f};
+  const std::vector<uint8_t> bytes = encode_png(image, background);
+  testing::ScratchDirectory dir;
+  write_png(dir.path("x.png"), image, background);
+  std::ifstream in(dir.path("x.png"), std::ios::binary);
+  const std::vector<uint8_t> file((std::istreambuf_iterator<char>(in)), {});
+  EXPECT_EQ(bytes, file);
+
+  png_image decoded{};
+  decoded.version = PNG_IMAGE_VERSION;
+  ASSERT_TRUE(png_image_begin_read_from_memory(&decoded, bytes.data(), bytes.size()));
+  decoded.format = PNG_FORMAT_RGBA;
+  ASSERT_EQ(decoded.width, 7u);
+  ASSERT_EQ(decoded.height, 5u);
+  std::vector<uint8_t> pixels(PNG_IMAGE_SIZE(decoded));
+  ASSERT_TRUE(png_image_finish_read(&decoded, nullptr, pixels.data(), 0, nullptr));
+  EXPECT_EQ(pixels, to_rgba8(image, background));
+}
+
+}  // namespace
+}  // namespace matryoshka

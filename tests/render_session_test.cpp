@@ -1,0 +1,70 @@
+// An open session given new scenes renders what a fresh session renders for each; the job run in
+// a session hands back its first frame, whose pixels are the PNG's.
+#include <gtest/gtest.h>
+#include <png.h>
+
+#include <vector>
+
+#include "core/error.h"
+#include "generate/procedural.h"
+#include "render/render_session.h"
+#include "test_support.h"
+#include "tree/tree_build.h"
+
+namespace matryoshka {
+namespace {
+
+std::vector<uint8_t> decode_png_file(const std::string& path) {
+  png_image image{};
+  image.version = PNG_IMAGE_VERSION;
+  EXPECT_TRUE(png_image_begin_read_from_file(&image, path.c_str()));
+  image.format = PNG_FORMAT_RGBA;
+  std::vector<uint8_t> pixels(PNG_IMAGE_SIZE(image));
+  EXPECT_TRUE(png_image_finish_read(&image, nullptr, pixels.data(), 0, nullptr));
+  return pixels;
+}
+
+TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
+  testing::ScratchDirectory dir;
+  GenerateOptions g;
+  g.field = Field::torus;
+  g.dims = {40, 36, 33};
+  g.brick_edge = 8;
+  generate_volume(dir.path("t.vol"), g);
+  TreeBuildOptions o;
+  o.show_progress = false;
+  build_tree_file(dir.path("t.vol"), dir.path("t.tree"), o);
+
+  Scene first;
+  first.volume_path = dir.path("t.vol");
+  first.surfaces = {Surface{128, {0.9f, 0.5f, 0.3f}, 1.0f}};
+  first.camera.width = first.camera.height = 96;
+  Scene recoloured = first;
+  recoloured.surfaces[0].color = {0.2f, 0.4f, 0.9f};
+  recoloured.background = {1, 1, 1, 1};
+  recoloured.method = IntersectionMethod::linear;
+  Scene moved = recoloured;
+  moved.surfaces = {Surface{60, {0.9f, 0.9f, 0.9f}, 0.4f}, Surface{200, {0.9f, 0.2f, 0.2f}, 1.0f}};
+  moved.camera.azimuth = 110;
+
+  RenderSession open(first);
+  for (const Scene& scene : {first, recoloured, moved, first}) {
+    RenderJob job;
+    job.scene = scene;
+    job.png_path = dir.path("a.png");
+    FrameResult frame;
+    const nlohmann::json in_session = run_render_job(open, job, &frame);
+    EXPECT_EQ(to_rgba8(frame.image, scene.background.data()), decode_png_file(job.png_path));
+    job.png_path = dir.path("b.png");
+    const nlohmann::json fresh = run_render_job(job);
+    EXPECT_EQ(decode_png_file(dir.path("a.png")), decode_png_file(dir.path("b.png")));
+    EXPECT_EQ(in_session["active_cells"], fresh["active_cells"]);
+    EXPECT_EQ(in_session["tree"], dir.path("t.tree"));
+  }
+  Scene other = first;
+  other.renderer = RendererKind::raycast;
+  EXPECT_THROW(open.set_scene(other), Error);
+}
+
+}  // namespace
+}  // namespace matryoshka
