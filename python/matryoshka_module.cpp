@@ -105,15 +105,38 @@ py::array_t<T> adopt(std::vector<T>&& values, std::vector<py::ssize_t> shape) {
   return py::array_t<T>(shape, owned->data(), free_when_done);
 }
 
-// The observer a Python progress callback becomes: called with the GIL taken, from any thread.
-Progress::Observer observer_of(const py::object& callback) {
-  if (callback.is_none()) return nullptr;
+// A Python progress callback as a Progress observer: called with the GIL taken, from any thread.
+// An exception it raises aborts the work; if it surfaces where the library cannot pass it on (a
+// meter's destructor), rethrow_pending() raises it once the call is back.
+struct ProgressCallback {
+  Progress::Observer observer;
+  std::shared_ptr<std::optional<py::error_already_set>> pending = std::make_shared<std::optional<py::error_already_set>>();
+  void rethrow_pending() {
+    if (pending->has_value()) {
+      py::error_already_set e = std::move(**pending);
+      pending->reset();
+      throw e;
+    }
+  }
+};
+
+ProgressCallback progress_callback(const py::object& callback) {
+  ProgressCallback p;
+  if (callback.is_none()) return p;
   if (!PyCallable_Check(callback.ptr())) throw py::type_error("progress must be callable (label, done, total)");
   auto held = std::make_shared<py::object>(callback);
-  return [held](const std::string& label, uint64_t done, uint64_t total) {
+  auto pending = p.pending;
+  p.observer = [held, pending](const std::string& label, uint64_t done, uint64_t total) {
     py::gil_scoped_acquire gil;
-    (*held)(label, done, total);
+    if (pending->has_value()) return;  // already failed: stay quiet until the call unwinds
+    try {
+      (*held)(label, done, total);
+    } catch (py::error_already_set& e) {
+      pending->emplace(e);
+      throw;
+    }
   };
+  return p;
 }
 
 // --- volumes -----------------------------------------------------------------------------------
@@ -290,7 +313,8 @@ class SlabFeed {
 void write_volume_py(const std::string& path, const py::object& data, const py::object& dims,
                      const py::object& dtype, const py::object& spacing, const py::object& origin,
                      const std::string& encoding, uint32_t brick, int zstd_level, const py::object& progress) {
-  const Progress::Observer observer = observer_of(progress);
+  ProgressCallback callback = progress_callback(progress);
+  const Progress::Observer& observer = callback.observer;
   if (py::isinstance<py::array>(data)) {
     py::array a = py::reinterpret_borrow<py::array>(data);
     if (a.ndim() != 3)
@@ -316,6 +340,7 @@ void write_volume_py(const std::string& path, const py::object& data, const py::
                 observer);
   for (const py::handle item : data) feed.add(item);
   feed.finish();
+  callback.rethrow_pending();
 }
 
 // --- trees -------------------------------------------------------------------------------------
@@ -388,6 +413,8 @@ std::vector<Surface> surfaces_of(const py::object& value) {
   for (size_t i = 0; i < items.size(); ++i) {
     Surface s;
     py::object item = items[i];
+    if (py::isinstance<py::str>(item) || (!PyNumber_Check(item.ptr()) && !py::isinstance<py::sequence>(item)))
+      throw py::type_error("surface " + std::to_string(i) + ": the isovalue must be a number, or (isovalue, (r, g, b), opacity)");
     py::tuple parts = PyNumber_Check(item.ptr()) ? py::make_tuple(item) : py::tuple(item);
     if (parts.size() < 1 || parts.size() > 3)
       throw py::value_error("surface " + std::to_string(i) + ": expected isovalue or (isovalue, (r, g, b), opacity)");
@@ -600,10 +627,14 @@ PYBIND11_MODULE(matryoshka, m) {
         o.brick_edge = brick;
         o.encoding = encoding_of(encoding);
         o.zstd_level = zstd_level;
-        Progress::ObserverScope scope(observer_of(progress));
-        py::gil_scoped_release release;
-        ThreadLimit limit(threads);
-        generate_volume(output, o);
+        ProgressCallback callback = progress_callback(progress);
+        {
+          Progress::ObserverScope scope(callback.observer);
+          py::gil_scoped_release release;
+          ThreadLimit limit(threads);
+          generate_volume(output, o);
+        }
+        callback.rethrow_pending();
       },
       py::arg("output"), py::arg("field") = "sphere", py::kw_only(), py::arg("dims") = py::make_tuple(64, 64, 64),
       py::arg("dtype") = "u8", py::arg("seed") = 1, py::arg("spacing") = py::make_tuple(1.0, 1.0, 1.0),
@@ -644,13 +675,15 @@ PYBIND11_MODULE(matryoshka, m) {
         o.brick_edge = brick;
         o.encoding = encoding_of(encoding);
         o.zstd_level = zstd_level;
-        Progress::ObserverScope scope(observer_of(progress));
+        ProgressCallback callback = progress_callback(progress);
         ImportReport r;
         {
+          Progress::ObserverScope scope(callback.observer);
           py::gil_scoped_release release;
           ThreadLimit limit(threads);
           r = import_volume(input, output, o);
         }
+        callback.rethrow_pending();
         py::dict d;
         d["input"] = r.input;
         d["output"] = r.output;
@@ -687,12 +720,14 @@ PYBIND11_MODULE(matryoshka, m) {
           o.range_low = r[0];
           o.range_high = r[1];
         }
-        Progress::ObserverScope scope(observer_of(progress));
+        ProgressCallback callback = progress_callback(progress);
         TreeBuildReport r;
         {
+          Progress::ObserverScope scope(callback.observer);
           py::gil_scoped_release release;
           r = build_tree_file(volume, output, o);
         }
+        callback.rethrow_pending();
         return to_python(r.to_json());
       },
       py::arg("volume"), py::arg("output"), py::kw_only(), py::arg("tree") = "ordered", py::arg("memory") = py::none(),

@@ -24,6 +24,7 @@ Progress::Progress(std::string label, uint64_t total)
   draw_to_terminal_ = !observer_ && g_enabled.load() && ::isatty(2);
   active_ = observer_ || draw_to_terminal_;
   start_ = last_draw_ = std::chrono::steady_clock::now();
+  if (observer_) last_draw_ -= std::chrono::seconds(1);  // an observer hears the first advance at once
 }
 
 Progress::~Progress() {

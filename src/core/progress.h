@@ -20,9 +20,9 @@ class Progress {
 
   static void set_enabled(bool enabled);  // e.g. --quiet
 
-  // Receives (label, done, total) at most 10 times a second and once at the end, from whichever
-  // thread advances the meter. It may throw to abort the work (the exception propagates out of
-  // advance()). Each meter takes the observer of the thread that creates it, set by ObserverScope.
+  // Receives (label, done, total) at the first advance, then at most 10 times a second, and once
+  // at the end, from whichever thread advances the meter. It may throw to abort the work (the
+  // exception propagates out of advance() and finish(); one thrown from the destructor is dropped). Each meter takes the observer of the thread that creates it, set by ObserverScope.
   using Observer = std::function<void(const std::string& label, uint64_t done, uint64_t total)>;
   class ObserverScope {
    public:

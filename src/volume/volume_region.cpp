@@ -51,6 +51,7 @@ void read_region(const Volume& volume, const VoxelBox& box, void* out) {
   const uint64_t vs = voxel_size(volume.type());
   const uint64_t nx = box.end[0] - box.begin[0], ny = box.end[1] - box.begin[1];
   auto* dst = static_cast<uint8_t*>(out);
+  for (uint64_t b : bricks) volume.prefetch_brick(b);  // one read-ahead hint per brick, not a fault per page
   tbb::parallel_for(size_t(0), bricks.size(), [&](size_t k) {
     const BrickView b = volume.brick(bricks[k]);
     const auto c = g.coords(bricks[k]);
