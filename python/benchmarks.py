@@ -84,6 +84,8 @@ import ctypes, ctypes.util, json, mmap, os, sys, matryoshka as mk
 path = sys.argv[1]
 z0, z1, y0, y1, x0, x1 = map(int, sys.argv[2:8])
 v = mk.open_volume(path)
+if sys.argv[8] != "normal":
+    v.advise(sys.argv[8])
 region = v[z0:z1, y0:y1, x0:x1]
 libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
 libc.mmap.restype = ctypes.c_void_p
@@ -114,17 +116,13 @@ def bench_write_and_region(work, side):
     run = mk._run_with_memory_cap([sys.executable, "-c", WRITER, str(vol), str(side)], CAP,
                                   stderr=str(work / "writer.err"))
     result["write"] = {"limit_bytes": CAP, "peak_bytes": run["peak_bytes"], "seconds": run["seconds"],
+                       "peak_resident_bytes": run["peak_resident_bytes"], "limit_hits": run["limit_hits"],
                        "exit_code": run["exit_code"], "oom_killed": run["oom_killed"],
                        "file_bytes": vol.stat().st_size if vol.exists() else 0,
                        "met": run["exit_code"] == 0 and not run["oom_killed"] and run["peak_bytes"] <= CAP}
     if run["exit_code"] != 0:
         return result
     box = (500, 600, 300, 400, 200, 300)  # z0 z1 y0 y1 x0 x1, crossing brick borders on every axis
-    mk._drop_page_cache(str(vol))
-    out = work / "reader.out"
-    run = mk._run_with_memory_cap([sys.executable, "-c", READER, str(vol), *map(str, box)], CAP,
-                                  stdout=str(out), stderr=str(work / "reader.err"))
-    child = json.loads(out.read_text()) if run["exit_code"] == 0 else {}
     v = mk.open_volume(str(vol))
     edge = v.brick
 
@@ -141,13 +139,20 @@ def bench_write_and_region(work, side):
     for z in range(box[0], box[1]):
         r = np.sqrt(x[None, :] + x[:, None] + (z - side / 2) ** 2)
         want += int(np.clip(255 - r * (255 / (side / 2)), 0, 255).astype(np.uint8)[box[2]:box[3], box[4]:box[5]].sum(dtype=np.uint64))
-    result["region"] = {"box_zyx": box, "exit_code": run["exit_code"], "peak_bytes": run["peak_bytes"],
-                        "values_match": child.get("checksum") == want,
-                        "bricks_touched": child.get("bricks_touched"), "bricks_expected": expected,
-                        "bytes_touched": child.get("bytes_touched"), "bytes_expected": expected * brick_bytes,
-                        "storage_read_bytes": run["read_bytes"], "resident_bytes": child.get("resident_bytes"),
-                        "file_bytes": child.get("file_bytes"),
-                        "met": child.get("bricks_touched") == expected and child.get("checksum") == want}
+    for advice in ("normal", "random"):
+        mk._drop_page_cache(str(vol))
+        out = work / "reader.out"
+        run = mk._run_with_memory_cap([sys.executable, "-c", READER, str(vol), *map(str, box), advice], CAP,
+                                      stdout=str(out), stderr=str(work / "reader.err"))
+        child = json.loads(out.read_text()) if run["exit_code"] == 0 else {}
+        result["region_" + advice] = {
+            "box_zyx": box, "advice": advice, "exit_code": run["exit_code"], "peak_bytes": run["peak_bytes"],
+            "values_match": child.get("checksum") == want,
+            "bricks_touched": child.get("bricks_touched"), "bricks_expected": expected,
+            "bytes_touched": child.get("bytes_touched"), "bytes_expected": expected * brick_bytes,
+            "storage_read_bytes": run["read_bytes"], "resident_bytes": child.get("resident_bytes"),
+            "file_bytes": child.get("file_bytes"),
+            "met": child.get("bricks_touched") == expected and child.get("checksum") == want}
     return result
 
 
@@ -173,14 +178,16 @@ def main():
               f"Session.render {r['session_render_seconds'] * 1e3:7.2f} ms   ratio {r['ratio']:.3f} (target <= 1.1)")
     w = results.get("write", {})
     if w:
-        print(f"{'write %d^3 from slabs, 256 MiB cap' % a.side:40s} peak {w['peak_bytes'] / 2**20:7.1f} MiB   "
+        print(f"{'write %d^3 from slabs, 256 MiB cap' % a.side:40s} cgroup peak {w['peak_bytes'] / 2**20:7.1f} MiB "
+              f"(page cache included; RSS {w['peak_resident_bytes'] / 2**20:.1f} MiB)   "
               f"{w['seconds']:.1f} s   exit {w['exit_code']}   {'met' if w['met'] else 'NOT met'}")
-    g = results.get("region", {})
-    if g:
-        print(f"{'v[500:600, 300:400, 200:300], 256 MiB cap':40s} bricks {g['bricks_touched']} (expected {g['bricks_expected']})"
-              f"   served {g['bytes_touched'] / 2**20:.2f} MiB   storage read {g['storage_read_bytes'] / 2**20:.2f} MiB"
-              f"   resident {g['resident_bytes'] / 2**20:.2f} MiB of {g['file_bytes'] / 2**30:.2f} GiB"
-              f"   values {'match' if g['values_match'] else 'DIFFER'}")
+    for advice in ("normal", "random"):
+        g = results.get("region_" + advice, {})
+        if g:
+            print(f"{'v[500:600, 300:400, 200:300], advice ' + advice:40s} bricks {g['bricks_touched']} (expected {g['bricks_expected']})"
+                  f"   served {g['bytes_touched'] / 2**20:.2f} MiB   storage read {g['storage_read_bytes'] / 2**20:.2f} MiB"
+                  f"   resident {g['resident_bytes'] / 2**20:.2f} MiB of {g['file_bytes'] / 2**30:.2f} GiB"
+                  f"   peak {g['peak_bytes'] / 2**20:.1f} MiB   values {'match' if g['values_match'] else 'DIFFER'}")
     for k, v in results.items():
         if "skipped" in v:
             print(f"{k}: skipped ({v['skipped']})")

@@ -8,6 +8,7 @@
 
 #include <cstring>
 #include <memory>
+#include <mutex>
 #include <span>
 #include <optional>
 #include <string>
@@ -498,6 +499,7 @@ class Session {
     std::vector<uint8_t> rgba;
     {
       py::gil_scoped_release release;
+      std::lock_guard<std::mutex> lock(mutex_);  // one frame at a time per session, whichever Python thread asks
       ThreadLimit limit(a.threads);
       if (!session_ || session_->scene().renderer != job.scene.renderer)
         session_ = std::make_unique<RenderSession>(job.scene);
@@ -518,6 +520,7 @@ class Session {
 
  private:
   std::string volume_path_, tree_path_;
+  std::mutex mutex_;
   std::unique_ptr<RenderSession> session_;
 };
 
@@ -595,6 +598,14 @@ PYBIND11_MODULE(matryoshka, m) {
       .def_property_readonly("bytes_touched", &Volume::bytes_touched, "bytes of bricks read so far (each once)")
       .def_property_readonly("bricks_touched", &Volume::bricks_touched)
       .def("info", [](const Volume& v) { return to_python(describe_volume(v)); }, "what `matryoshka info --json` prints")
+      .def(
+          "advise",
+          [](const Volume& v, const std::string& pattern) {
+            if (pattern == "random") v.advise_random();
+            else if (pattern == "sequential") v.advise_sequential();
+            else throw py::value_error("advise takes 'random' (no read-around: region reads fetch their bricks only) or 'sequential'");
+          },
+          py::arg("pattern"), "Tells the kernel how the mapped file will be read")
       .def("__getitem__", &read_voxels, py::arg("key"))
       .def("__repr__", [](const Volume& v) {
         return "<matryoshka.Volume '" + v.path() + "' dims=(" + std::to_string(v.dims()[0]) + ", " +
