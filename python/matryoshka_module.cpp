@@ -106,6 +106,48 @@ py::array_t<T> adopt(std::vector<T>&& values, std::vector<py::ssize_t> shape) {
   return py::array_t<T>(shape, owned->data(), free_when_done);
 }
 
+// Frame buffers that come back when numpy frees them: a session renders frame after frame into
+// memory already mapped (fresh pages cost a fault each, tens of microseconds on a VM).
+class BufferPool {
+ public:
+  struct Loan {
+    std::vector<uint8_t> bytes;
+    std::weak_ptr<BufferPool> home;
+  };
+  static std::unique_ptr<Loan> take(const std::shared_ptr<BufferPool>& pool, size_t bytes) {
+    auto loan = std::make_unique<Loan>();
+    loan->home = pool;
+    {
+      std::lock_guard<std::mutex> lock(pool->mutex_);
+      for (size_t k = 0; k < pool->free_.size(); ++k)
+        if (pool->free_[k].size() == bytes) {
+          loan->bytes = std::move(pool->free_[k]);
+          pool->free_.erase(pool->free_.begin() + k);
+          return loan;
+        }
+    }
+    loan->bytes.resize(bytes);
+    return loan;
+  }
+  // A numpy array over a loan; the loan goes home (or is freed) when the array dies.
+  template <typename T>
+  static py::array_t<T> array(std::unique_ptr<Loan> loan, std::vector<py::ssize_t> shape) {
+    T* data = reinterpret_cast<T*>(loan->bytes.data());
+    py::capsule give_back(loan.release(), [](void* p) {
+      std::unique_ptr<Loan> l(static_cast<Loan*>(p));
+      if (auto pool = l->home.lock()) {
+        std::lock_guard<std::mutex> lock(pool->mutex_);
+        if (pool->free_.size() < 4) pool->free_.push_back(std::move(l->bytes));
+      }
+    });
+    return py::array_t<T>(shape, data, give_back);
+  }
+
+ private:
+  std::mutex mutex_;
+  std::vector<std::vector<uint8_t>> free_;
+};
+
 // A Python progress callback as a Progress observer: called with the GIL taken, from any thread.
 // An exception it raises aborts the work; if it surfaces where the library cannot pass it on (a
 // meter's destructor), rethrow_pending() raises it once the call is back.
@@ -396,10 +438,10 @@ uint64_t count_tree(const Tree& t, const py::object& q) {
 // --- rendering ---------------------------------------------------------------------------------
 
 struct Frame {
-  Image image;
-  std::array<float, 4> background{};
-  py::array rgba, depth;
+  py::array_t<uint8_t> rgba;  // what save() and _repr_png_() encode
+  py::array depth;
   py::object stats;
+  uint32_t width = 0, height = 0;
 };
 
 std::vector<Surface> surfaces_of(const py::object& value) {
@@ -494,24 +536,26 @@ class Session {
   std::shared_ptr<Frame> render(const RenderArguments& a) {
     RenderJob job = job_of(volume_path_, tree_path_, a);
     auto frame = std::make_shared<Frame>();
-    FrameResult result;
     nlohmann::json report;
-    std::vector<uint8_t> rgba;
+    std::unique_ptr<BufferPool::Loan> rgba, depth;
     {
       py::gil_scoped_release release;
       std::lock_guard<std::mutex> lock(mutex_);  // one frame at a time per session, whichever Python thread asks
       ThreadLimit limit(a.threads);
       if (!session_ || session_->scene().renderer != job.scene.renderer)
         session_ = std::make_unique<RenderSession>(job.scene);
-      report = run_render_job(*session_, job, &result);
-      rgba = to_rgba8(result.image, job.scene.background.data());
+      report = run_render_job(*session_, job, &result_);  // result_'s image memory is reused
+      const Image& image = result_.image;
+      rgba = BufferPool::take(pool_, uint64_t(image.width) * image.height * 4);
+      to_rgba8(image, job.scene.background.data(), rgba->bytes.data());  // the one copy into the numpy image
+      depth = BufferPool::take(pool_, image.depth.size() * sizeof(double));
+      std::memcpy(depth->bytes.data(), image.depth.data(), depth->bytes.size());  // the session keeps its buffer
     }
-    const py::ssize_t h = result.image.height, w = result.image.width;
-    frame->background = job.scene.background;
-    frame->rgba = adopt(std::move(rgba), {h, w, 4});
-    frame->depth = adopt(std::move(result.image.depth), {h, w});
-    result.image.depth.clear();
-    frame->image = std::move(result.image);
+    frame->width = result_.image.width;
+    frame->height = result_.image.height;
+    const py::ssize_t h = frame->height, w = frame->width;
+    frame->rgba = BufferPool::array<uint8_t>(std::move(rgba), {h, w, 4});
+    frame->depth = BufferPool::array<double>(std::move(depth), {h, w});
     frame->stats = to_python(report);
     return frame;
   }
@@ -522,6 +566,8 @@ class Session {
   std::string volume_path_, tree_path_;
   std::mutex mutex_;
   std::unique_ptr<RenderSession> session_;
+  FrameResult result_;
+  std::shared_ptr<BufferPool> pool_ = std::make_shared<BufferPool>();
 };
 
 }  // namespace
@@ -770,26 +816,26 @@ PYBIND11_MODULE(matryoshka, m) {
       .def_readonly("rgba", &Frame::rgba, "(H, W, 4) uint8, top row first: the PNG's pixels")
       .def_readonly("depth", &Frame::depth, "(H, W) float64 ray parameter t of the first hit, inf where none")
       .def_readonly("stats", &Frame::stats, "what `matryoshka render --json` prints")
-      .def_property_readonly("width", [](const Frame& f) { return f.image.width; })
-      .def_property_readonly("height", [](const Frame& f) { return f.image.height; })
+      .def_readonly("width", &Frame::width)
+      .def_readonly("height", &Frame::height)
       .def(
           "save",
           [](const Frame& f, const py::object& path) {
             const std::string p = path_of(path, "path");
             py::gil_scoped_release release;
-            write_png(p, f.image, f.background.data());
+            write_png(p, f.rgba.data(), f.width, f.height);
           },
           py::arg("path"), "Writes the PNG `matryoshka render` writes")
       .def("_repr_png_", [](const Frame& f) {
         std::vector<uint8_t> png;
         {
           py::gil_scoped_release release;
-          png = encode_png(f.image, f.background.data());
+          png = encode_png(f.rgba.data(), f.width, f.height);
         }
         return py::bytes(reinterpret_cast<const char*>(png.data()), png.size());
       })
       .def("__repr__", [](const Frame& f) {
-        return "<matryoshka.Frame " + std::to_string(f.image.width) + "x" + std::to_string(f.image.height) + ">";
+        return "<matryoshka.Frame " + std::to_string(f.width) + "x" + std::to_string(f.height) + ">";
       });
 
   py::class_<Session>(m, "Session", "An open render session: layers are kept between renders")

@@ -2,7 +2,11 @@
 #include <gtest/gtest.h>
 #include <png.h>
 
+#include <algorithm>
+#include <cmath>
+#include <cstring>
 #include <fstream>
+#include <limits>
 #include <iterator>
 #include <vector>
 
@@ -38,6 +42,25 @@ TEST(ImageIo, EncodedPngIsTheWrittenFileAndDecodesToTheCompositedPixels) {
   std::vector<uint8_t> pixels(PNG_IMAGE_SIZE(decoded));
   ASSERT_TRUE(png_image_finish_read(&decoded, nullptr, pixels.data(), 0, nullptr));
   EXPECT_EQ(pixels, to_rgba8(image, background));
+}
+
+TEST(ImageIo, UnitToByteRoundsAsLround) {
+  // Every float of [0, 1] (about a billion) takes a few seconds; every 61st of them, and all
+  // floats near each of the 255 halfway points n - 0.5 (where rounding could differ), suffice here.
+  auto reference = [](float f) { return uint8_t(std::lround(std::clamp(f, 0.0f, 1.0f) * 255.0f)); };
+  for (uint32_t bits = 0; bits <= 0x3f800000u; bits += 61) {
+    float f;
+    std::memcpy(&f, &bits, 4);
+    ASSERT_EQ(unit_to_byte(f), reference(f)) << f;
+  }
+  for (int n = 1; n <= 255; ++n) {
+    float f = (n - 0.5f) / 255.0f;
+    for (int k = 0; k < 200; ++k) f = std::nextafter(f, 0.0f);
+    for (int k = 0; k < 400; ++k, f = std::nextafter(f, 2.0f)) ASSERT_EQ(unit_to_byte(f), reference(f)) << f;
+  }
+  for (float f : {-1.0f, -0.0f, 1.0f, 1.5f, 1e30f, -1e30f, std::numeric_limits<float>::quiet_NaN(),
+                  std::numeric_limits<float>::infinity()})
+    EXPECT_EQ(unit_to_byte(f), reference(f)) << f;
 }
 
 }  // namespace

@@ -1,6 +1,8 @@
 #include "render/image_io.h"
 
 #include <png.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 
 #include <algorithm>
 #include <cmath>
@@ -18,19 +20,24 @@ namespace matryoshka {
 Image::Image(uint32_t w, uint32_t h)
     : width(w), height(h), rgba(uint64_t(w) * h * 4, 0.0f), depth(uint64_t(w) * h, std::numeric_limits<double>::infinity()) {}
 
+void to_rgba8(const Image& image, const float bg[4], uint8_t* out) {
+  tbb::parallel_for(tbb::blocked_range<uint32_t>(0, image.height, 16), [&](const tbb::blocked_range<uint32_t>& rows) {
+    for (uint64_t p = uint64_t(rows.begin()) * image.width; p < uint64_t(rows.end()) * image.width; ++p) {
+      const float* c = image.rgba.data() + 4 * p;
+      const float a = c[3];
+      const float out_a = a + (1 - a) * bg[3];
+      for (int k = 0; k < 3; ++k) {
+        const float premultiplied = c[k] + (1 - a) * bg[k] * bg[3];
+        out[4 * p + k] = unit_to_byte(out_a > 0 ? premultiplied / out_a : 0.0f);
+      }
+      out[4 * p + 3] = unit_to_byte(out_a);
+    }
+  });
+}
+
 std::vector<uint8_t> to_rgba8(const Image& image, const float bg[4]) {
   std::vector<uint8_t> out(uint64_t(image.width) * image.height * 4);
-  for (uint64_t p = 0; p < uint64_t(image.width) * image.height; ++p) {
-    const float* c = image.rgba.data() + 4 * p;
-    const float a = c[3];
-    const float out_a = a + (1 - a) * bg[3];
-    for (int k = 0; k < 3; ++k) {
-      const float premultiplied = c[k] + (1 - a) * bg[k] * bg[3];
-      const float straight = out_a > 0 ? premultiplied / out_a : 0.0f;
-      out[4 * p + k] = uint8_t(std::lround(std::clamp(straight, 0.0f, 1.0f) * 255.0f));
-    }
-    out[4 * p + 3] = uint8_t(std::lround(std::clamp(out_a, 0.0f, 1.0f) * 255.0f));
-  }
+  to_rgba8(image, bg, out.data());
   return out;
 }
 
@@ -42,38 +49,43 @@ void png_write_to_bytes(png_structp png, png_bytep data, png_size_t length) {
 void png_flush_output(png_structp) {}
 }  // namespace
 
-std::vector<uint8_t> encode_png(const Image& image, const float background[4]) {
-  const std::vector<uint8_t> pixels = to_rgba8(image, background);
+std::vector<uint8_t> encode_png(const uint8_t* pixels, uint32_t width, uint32_t height) {
   std::vector<uint8_t> bytes;
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
   png_infop info = png ? png_create_info_struct(png) : nullptr;
   if (!png || !info) throw Error("libpng initialisation failed");
   if (setjmp(png_jmpbuf(png))) {
     png_destroy_write_struct(&png, &info);
-    throw Error("libpng failed while encoding a " + std::to_string(image.width) + "x" + std::to_string(image.height) +
-                " image");
+    throw Error("libpng failed while encoding a " + std::to_string(width) + "x" + std::to_string(height) + " image");
   }
   png_set_write_fn(png, &bytes, png_write_to_bytes, png_flush_output);
-  png_set_IHDR(png, info, image.width, image.height, 8, PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE,
-               PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+  png_set_IHDR(png, info, width, height, 8, PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
+               PNG_FILTER_TYPE_DEFAULT);
   png_write_info(png, info);
-  for (uint32_t j = 0; j < image.height; ++j)
-    png_write_row(png, const_cast<png_bytep>(pixels.data() + uint64_t(j) * image.width * 4));
+  for (uint32_t j = 0; j < height; ++j) png_write_row(png, const_cast<png_bytep>(pixels + uint64_t(j) * width * 4));
   png_write_end(png, nullptr);
   png_destroy_write_struct(&png, &info);
   return bytes;
 }
 
-void write_png(const std::string& path, const Image& image, const float background[4]) {
+std::vector<uint8_t> encode_png(const Image& image, const float background[4]) {
+  return encode_png(to_rgba8(image, background).data(), image.width, image.height);
+}
+
+void write_png(const std::string& path, const uint8_t* rgba8, uint32_t width, uint32_t height) {
   std::vector<uint8_t> bytes;
   try {
-    bytes = encode_png(image, background);
+    bytes = encode_png(rgba8, width, height);
   } catch (const Error& e) {
     fail(path, e.what());
   }
   OutputFile out(path);
   out.append(bytes.data(), bytes.size());
   out.commit();
+}
+
+void write_png(const std::string& path, const Image& image, const float background[4]) {
+  write_png(path, to_rgba8(image, background).data(), image.width, image.height);
 }
 
 void write_pfm(const std::string& path, const std::vector<double>& values, uint32_t width, uint32_t height) {

@@ -20,8 +20,18 @@ struct Image {
 void write_png(const std::string& path, const Image& image, const float background[4]);
 // The PNG file write_png writes, as bytes (for notebooks that show a frame without a file).
 std::vector<uint8_t> encode_png(const Image& image, const float background[4]);
-// 8-bit RGBA after compositing, as written to the PNG (for tests and comparisons).
+// The same from pixels already composited (to_rgba8's output: width * height * 4 bytes, top row first).
+std::vector<uint8_t> encode_png(const uint8_t* rgba8, uint32_t width, uint32_t height);
+void write_png(const std::string& path, const uint8_t* rgba8, uint32_t width, uint32_t height);
+// 8-bit RGBA after compositing, as written to the PNG (for tests and comparisons); rows in parallel.
 std::vector<uint8_t> to_rgba8(const Image& image, const float background[4]);
+void to_rgba8(const Image& image, const float background[4], uint8_t* out);  // into width * height * 4 bytes
+// round(clamp(unit, 0, 1) * 255) as std::lround rounds it (halves away from zero), without the
+// libm call: equal for every float (tests/image_io_test.cpp checks all of [0, 1]).
+inline uint8_t unit_to_byte(float unit) {
+  const float scaled = (unit < 0.0f ? 0.0f : unit > 1.0f ? 1.0f : unit) * 255.0f;
+  return scaled > 0 ? uint8_t(int(double(scaled) + 0.5)) : uint8_t(0);  // NaN -> 0, as lround's cast gave
+}
 // Single-channel PFM ("Pf"), little-endian, rows bottom to top as the format requires.
 void write_pfm(const std::string& path, const std::vector<double>& values, uint32_t width, uint32_t height);
 std::vector<float> read_pfm(const std::string& path, uint32_t& width, uint32_t& height);

@@ -138,7 +138,10 @@ nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, Fram
   nlohmann::json frames = nlohmann::json::array();
   std::vector<double> seconds;
   nlohmann::json camera_json;
-  FrameResult f;
+  // A single frame asked for by the caller renders straight into its FrameResult (whose image
+  // memory a session caller keeps from frame to frame, as the orbit below does).
+  FrameResult local;
+  FrameResult& f = first_frame && views.size() == 1 ? *first_frame : local;
   for (size_t k = 0; k < views.size(); ++k) {
     session.render(views[k], f);
     seconds.push_back(f.seconds);
@@ -155,7 +158,6 @@ nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, Fram
       if (first_frame && views.size() > 1) *first_frame = f;
     }
   }
-  if (first_frame && views.size() == 1) *first_frame = std::move(f);
   uint64_t active_total = 0;
   for (uint64_t a : session.active_cells()) active_total += a;
   const Volume& v = session.volume();
