@@ -30,7 +30,7 @@ Progress::Progress(std::string label, uint64_t total)
 Progress::~Progress() {
   try {
     finish();
-  } catch (...) {  // an observer that throws while the stack unwinds is ignored
+  } catch (...) {  // an observer's exception cannot leave a destructor: dropped here (callers that need it keep it)
   }
 }
 
