@@ -43,7 +43,7 @@ def bench_render(work, shared, rounds):
         mk.preprocess(str(vol), str(tree))
     s = mk.Session(mk.open_volume(str(vol)), mk.open_tree(str(tree)))
     views = [(30 + 360.0 * k / 8, 25) for k in range(8)]
-    cli_medians, py_medians, py_render_only = [], [], []
+    cli_medians, py_medians, py_render_only, overheads = [], [], [], []
     for _ in range(rounds):
         out = subprocess.run([cli_path(), "render", str(vol), "--iso", "56", "--size", "512", "--view", "30,25",
                               "--orbit", "8", "--json", "-o", str(work / "cli.png")],
@@ -58,10 +58,14 @@ def bench_render(work, shared, rounds):
             inner.append(f.stats["seconds_per_frame"])
         py_medians.append(statistics.median(wall))
         py_render_only.append(statistics.median(inner))
+        overheads.append(statistics.median(w - i for w, i in zip(wall, inner)))
     cli = statistics.median(cli_medians)
     py = statistics.median(py_medians)
     return {"cli_seconds_per_frame": cli, "session_render_seconds": py,
             "session_library_seconds_per_frame": statistics.median(py_render_only), "ratio": py / cli,
+            "python_overhead_seconds": statistics.median(overheads),
+            "cli_rounds": cli_medians, "session_rounds": py_medians,
+            "round_ratios": [p / c for p, c in zip(py_medians, cli_medians)],
             "target_ratio": 1.1, "met": py / cli <= 1.1, "rounds": rounds}
 
 
@@ -175,7 +179,8 @@ def main():
     r = results.get("render", {})
     if "ratio" in r:
         print(f"{'render aneurism q=56 512^2':40s} CLI {r['cli_seconds_per_frame'] * 1e3:7.2f} ms/frame   "
-              f"Session.render {r['session_render_seconds'] * 1e3:7.2f} ms   ratio {r['ratio']:.3f} (target <= 1.1)")
+              f"Session.render {r['session_render_seconds'] * 1e3:7.2f} ms   ratio {r['ratio']:.3f} (target <= 1.1)   "
+              f"call overhead beyond the library's frame time {r['python_overhead_seconds'] * 1e3:.2f} ms")
     w = results.get("write", {})
     if w:
         print(f"{'write %d^3 from slabs, 256 MiB cap' % a.side:40s} cgroup peak {w['peak_bytes'] / 2**20:7.1f} MiB "
