@@ -1,10 +1,11 @@
-// A one-line progress meter on stderr, shown only when stderr is a terminal, and reported to a
-// process-wide observer (the viewer's progress bar, a Python callback) that may cancel the work.
+// A one-line progress meter on stderr, shown only when stderr is a terminal; or, for library
+// callers (the Python module), reported to an observer instead.
 #pragma once
 #include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <string>
 
@@ -12,16 +13,12 @@
 
 namespace matryoshka {
 
-// Thrown by Progress::advance once the observer has asked to stop; unwinding removes the
-// unfinished output (OutputFile) like any other error.
+// What an observer throws to stop the work it watches (the viewer on shutdown): unwinding removes
+// the unfinished output like any other error.
 class Cancelled : public Error {
  public:
   explicit Cancelled(const std::string& label) : Error(label + ": cancelled") {}
 };
-
-// Called with a meter's label and the fraction done, at most 10 times a second per meter and once
-// when it finishes, from whichever thread advanced it. Returning false cancels the work.
-using ProgressObserver = std::function<bool(const std::string& label, double fraction)>;
 
 class Progress {
  public:
@@ -31,21 +28,33 @@ class Progress {
   void finish();
 
   static void set_enabled(bool enabled);  // e.g. --quiet
-  // One observer for the process (empty: none); returns the previous one.
-  static ProgressObserver set_observer(ProgressObserver observer);
+
+  // Receives (label, done, total) at the first advance, then at most 10 times a second, and once
+  // at the end, from whichever thread advances the meter. It may throw to abort the work (the
+  // exception propagates out of advance() and finish(); one thrown from the destructor is dropped). Each meter takes the observer of the thread that creates it, set by ObserverScope.
+  using Observer = std::function<void(const std::string& label, uint64_t done, uint64_t total)>;
+  class ObserverScope {
+   public:
+    explicit ObserverScope(Observer observer);  // for meters created on this thread while alive
+    ~ObserverScope();
+    ObserverScope(const ObserverScope&) = delete;
+    ObserverScope& operator=(const ObserverScope&) = delete;
+
+   private:
+    std::shared_ptr<const Observer> previous_;
+  };
 
  private:
   void draw(bool final_line);
-  void notify(double fraction);
   std::string label_;
   uint64_t total_;
   std::atomic<uint64_t> done_{0};
   std::chrono::steady_clock::time_point start_;
   std::chrono::steady_clock::time_point last_draw_;
-  std::atomic<int64_t> last_notify_ns_{INT64_MIN / 2};  // the first advance notifies at once
-  std::atomic<bool> cancelled_{false};
   std::mutex draw_mutex_;
+  std::shared_ptr<const Observer> observer_;
   bool active_;
+  bool draw_to_terminal_;
   bool finished_ = false;
 };
 

@@ -289,15 +289,7 @@ void Connection::work() {
       const Scene scene = scene_for_view(server->base_scene, state);
       const Clock::time_point start = Clock::now();
       if (!session) session = std::make_unique<RenderSession>(scene, server->volume, tree);
-      else {
-        const auto& now_surfaces = session->scene().surfaces;
-        bool same = now_surfaces.size() == state.surfaces.size();
-        for (size_t i = 0; same && i < now_surfaces.size(); ++i)
-          same = now_surfaces[i].isovalue == state.surfaces[i].isovalue && now_surfaces[i].color == state.surfaces[i].color &&
-                 now_surfaces[i].opacity == state.surfaces[i].opacity;
-        if (!same) session->set_surfaces(state.surfaces);
-        session->set_method(state.method);
-      }
+      else session->set_scene(scene);  // re-queries only when the isovalues changed
       const bool queried = !session->prepared();
       session->prepare();
       const uint64_t needed = session_bytes(*session, result, state.width, state.height);
@@ -778,15 +770,17 @@ void ViewServer::Impl::build_tree_in_background(const std::string& tree_path) {
     tree_status = {{"state", "building"}, {"fraction", 0.0}, {"label", "preprocess"}, {"path", tree_path}};
   }
   builder = std::thread([this, tree_path] {
-    Progress::set_observer([this](const std::string& label, double fraction) {
+    // Meters made on this thread (the build's) report here; throwing Cancelled on shutdown unwinds
+    // the build, which removes its unfinished file.
+    Progress::ObserverScope scope([this](const std::string& label, uint64_t done, uint64_t total) {
       {
         std::lock_guard<std::mutex> lock(state_mutex);
-        tree_status["fraction"] = fraction;
+        tree_status["fraction"] = total ? double(done) / double(total) : 0.0;
         tree_status["label"] = label;
         status_changed = true;
       }
       wake();
-      return !stopping.load();
+      if (stopping.load()) throw Cancelled(label);
     });
     try {
       TreeBuildOptions o;
@@ -809,7 +803,6 @@ void ViewServer::Impl::build_tree_in_background(const std::string& tree_path) {
       status_changed = true;
       if (!stopping.load()) std::fprintf(stderr, "matryoshka view: tree build failed: %s\n", e.what());
     }
-    Progress::set_observer(nullptr);
     wake();
   });
 }
