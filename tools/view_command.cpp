@@ -20,6 +20,7 @@ void register_view_command(CLI::App& app, CommandSet& commands) {
     int port = 8765;
     uint64_t memory = 0;
     uint32_t max_connections = 16, max_side = 4096;
+    double exit_when_idle = 0;
     bool open = false;
   };
   auto args = std::make_shared<Args>();
@@ -34,6 +35,8 @@ void register_view_command(CLI::App& app, CommandSet& commands) {
                                            "(default: a quarter of the memory available)");
   sub->add_option("--max-connections", args->max_connections, "WebSocket sessions at once")->capture_default_str();
   sub->add_option("--max-size", args->max_side, "Largest image side a client may ask for")->capture_default_str();
+  sub->add_option("--exit-when-idle", args->exit_when_idle,
+                  "Stop after this many seconds with no open page and no request (0 = never; for shared nodes)");
   sub->add_flag("--open", args->open, "Open the URL with xdg-open");
   commands.add(sub, [args] {
     ViewOptions o;
@@ -48,6 +51,8 @@ void register_view_command(CLI::App& app, CommandSet& commands) {
     o.memory_budget = args->memory;
     o.max_connections = args->max_connections;
     o.limits.max_side = args->max_side;
+    if (!(args->exit_when_idle >= 0)) throw Error("--exit-when-idle must be >= 0 seconds", 2);
+    o.idle_exit_seconds = args->exit_when_idle;
     ViewServer server(o);
     server.listen();
     std::printf("matryoshka view: %s\n", server.url().c_str());

@@ -139,6 +139,8 @@ struct ViewServer::Impl {
   std::mutex jobs_mutex;
   std::vector<Job> jobs;
   std::atomic<int> stills_running{0};
+  std::atomic<int> live_connections{0};        // WebSocket connections open
+  std::atomic<int64_t> last_activity_ns{0};    // steady clock of the last request or message
 
   // Service-thread only.
   std::set<Connection*> connections;
@@ -410,6 +412,7 @@ int callback(lws* wsi, lws_callback_reasons reason, void* user, void* in, size_t
       return 0;
 
     case LWS_CALLBACK_HTTP: {
+      server->last_activity_ns = Clock::now().time_since_epoch().count();
       const std::string path(static_cast<const char*>(in), strnlen(static_cast<const char*>(in), len ? len : 4096));
       return server->handle_http(wsi, pss, path);
     }
@@ -439,6 +442,7 @@ int callback(lws* wsi, lws_callback_reasons reason, void* user, void* in, size_t
       return server->authorised(wsi) ? 0 : 1;
 
     case LWS_CALLBACK_ESTABLISHED: {
+      ++server->live_connections;
       auto* c = new Connection(server, wsi);
       pss->connection = c;
       server->connections.insert(c);
@@ -547,6 +551,8 @@ int callback(lws* wsi, lws_callback_reasons reason, void* user, void* in, size_t
     case LWS_CALLBACK_CLOSED: {
       Connection* c = pss ? pss->connection : nullptr;
       if (c) {
+        --server->live_connections;
+        server->last_activity_ns = Clock::now().time_since_epoch().count();
         server->connections.erase(c);
         c->shutdown();
         delete c;
@@ -894,23 +900,30 @@ void ViewServer::listen() {
     std::fprintf(stderr, "matryoshka view: no tree at %s; building it (the page shows the progress)\n", tree_path.c_str());
     s.build_tree_in_background(tree_path);
   }
-  if (s.options.handle_signals) {
-    s.signal_thread = std::thread([&s] {
-      sigset_t set;
-      sigemptyset(&set);
-      sigaddset(&set, SIGINT);
-      sigaddset(&set, SIGTERM);
-      const timespec tick{0, 200'000'000};
-      while (!s.stopping.load()) {
-        const int sig = sigtimedwait(&set, nullptr, &tick);
-        if (sig == SIGINT || sig == SIGTERM) {
-          std::fprintf(stderr, "matryoshka view: %s, stopping\n", sig == SIGINT ? "interrupted" : "terminated");
-          s.stopping = true;
-          s.wake();
-        }
+  // The watcher: signals (when handled here) and the idle limit, checked every 200 ms.
+  s.last_activity_ns = Clock::now().time_since_epoch().count();
+  s.signal_thread = std::thread([&s] {
+    sigset_t set;
+    sigemptyset(&set);
+    sigaddset(&set, SIGINT);
+    sigaddset(&set, SIGTERM);
+    const timespec tick{0, 200'000'000};
+    while (!s.stopping.load()) {
+      const int sig = s.options.handle_signals ? sigtimedwait(&set, nullptr, &tick) : (nanosleep(&tick, nullptr), 0);
+      if (sig == SIGINT || sig == SIGTERM) {
+        std::fprintf(stderr, "matryoshka view: %s, stopping\n", sig == SIGINT ? "interrupted" : "terminated");
+        s.stopping = true;
+        s.wake();
       }
-    });
-  }
+      const double idle = std::chrono::duration<double>(Clock::now().time_since_epoch() -
+                                                        Clock::duration(s.last_activity_ns.load())).count();
+      if (s.options.idle_exit_seconds > 0 && s.live_connections.load() == 0 && idle > s.options.idle_exit_seconds) {
+        std::fprintf(stderr, "matryoshka view: idle for %.0f s, stopping\n", idle);
+        s.stopping = true;
+        s.wake();
+      }
+    }
+  });
 }
 
 std::string ViewServer::url() const {

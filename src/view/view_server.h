@@ -29,6 +29,7 @@ struct ViewOptions {
   double frame_target_seconds = 0.04;  // lower the resolution while interacting when frames take longer
   ViewLimits limits;
   bool handle_signals = true;      // SIGINT / SIGTERM stop the server
+  double idle_exit_seconds = 0;    // > 0: stop after this long with no connection and no request
 };
 
 class ViewServer {
