@@ -46,7 +46,7 @@ void reseal(uint8_t* header) { put_le(header + 252, reference_crc32(header, 252)
 const std::string kFile = "/some/dir/volume.vol";
 
 // A self-consistent header for a volume of `dims` whose brick table ends the file.
-VolumeHeader consistent_header(const Dims& dims, uint32_t edge, VoxelType type = VoxelType::u16) {
+VolumeHeader consistent_header(const Dims& dims, uint32_t edge, VoxelType type = VoxelType::i16) {
   VolumeHeader h;
   h.type = type;
   h.brick_edge = edge;
@@ -337,11 +337,23 @@ TEST(VolumeHeader, EveryFieldIsValidated) {
       {"spacing[1]", [](VolumeHeader& h) { h.spacing[1] = -1; }},
       {"spacing[2]", [](VolumeHeader& h) { h.spacing[2] = std::numeric_limits<double>::quiet_NaN(); }},
       {"spacing[0]", [](VolumeHeader& h) { h.spacing[0] = std::numeric_limits<double>::infinity(); }},
+      // Limits: subnormal (the crafted volume of issue 14), too small, too large, too anisotropic.
+      {"spacing[2]", [](VolumeHeader& h) { h.spacing[2] = 1.49e-313; }},
+      {"spacing[1]", [](VolumeHeader& h) { h.spacing[1] = 0.99e-100; }},
+      {"spacing[0]", [](VolumeHeader& h) { h.spacing[0] = 1.01e100; }},
+      {"spacing", [](VolumeHeader& h) { h.spacing = {1, 1, 1.0000001e6}; }},
+      {"spacing", [](VolumeHeader& h) { h.spacing = {1e-90, 1, 1}; }},
       {"origin[1]", [](VolumeHeader& h) { h.origin[1] = std::numeric_limits<double>::quiet_NaN(); }},
       {"origin[2]", [](VolumeHeader& h) { h.origin[2] = -std::numeric_limits<double>::infinity(); }},
       {"value_min/value_max", [](VolumeHeader& h) { h.value_min = 5, h.value_max = 4; }},
       {"value_min/value_max", [](VolumeHeader& h) { h.value_min = std::numeric_limits<double>::quiet_NaN(); }},
       {"value_min/value_max", [](VolumeHeader& h) { h.value_max = std::numeric_limits<double>::infinity(); }},
+      // Statistics outside the voxel type (integer codes are built from them).
+      {"value_min/value_max", [](VolumeHeader& h) { h.value_max = 32768; }},
+      {"value_min/value_max", [](VolumeHeader& h) { h.value_min = -1e300; }},
+      {"value_min/value_max", [](VolumeHeader& h) { h.value_min = 0.5; }},
+      {"value_min/value_max", [](VolumeHeader& h) { h.type = VoxelType::u16; }},  // min is -1
+      {"value_min/value_max", [](VolumeHeader& h) { h.type = VoxelType::f32, h.value_max = 1e39; }},
       {"brick_count", [](VolumeHeader& h) { h.brick_count += 1; }},
       {"brick_count", [](VolumeHeader& h) { h.brick_count = 0; }},
       {"flags", [](VolumeHeader& h) { h.flags = 2; }},
@@ -367,8 +379,12 @@ TEST(VolumeHeader, EveryFieldIsValidated) {
     EXPECT_EQ(field_of(message), c.field) << message;
     EXPECT_EQ(message.rfind(kFile + ": ", 0), 0u) << message;
   }
-  // The unmutated header is accepted.
-  const VolumeHeader h = consistent_header({7, 13, 31}, 4);
+  // The unmutated header is accepted, and so are spacings at the limits.
+  VolumeHeader h = consistent_header({7, 13, 31}, 4);
+  EXPECT_EQ(decode_error(encode(h), h.file_size), "");
+  h.spacing = {1e-100, 1e-100, 1e-94};
+  EXPECT_EQ(decode_error(encode(h), h.file_size), "");
+  h.spacing = {1e100, 1e100, 1e94};
   EXPECT_EQ(decode_error(encode(h), h.file_size), "");
 }
 

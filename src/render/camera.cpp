@@ -66,6 +66,12 @@ Camera make_camera(const CameraSpec& spec, const Dims& dims, const std::array<do
   c.screen_x = cross(b, t) * (1.0 / det);
   c.screen_y = cross(t, a) * (1.0 / det);
   c.screen_t = cross(a, b) * (1.0 / det);
+  // Volumes are validated (spacing limits in formats/volume.md), so this is the last defence: a
+  // non-finite basis would reach the rasteriser's float-to-int conversions.
+  auto finite = [](Vec3 v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); };
+  if (!(finite(c.origin) && finite(c.du) && finite(c.dv) && finite(c.dir) && finite(c.screen_x) &&
+        finite(c.screen_y) && finite(c.screen_t)))
+    throw Error("the camera is not finite for this volume's dims and spacing", 2);
   return c;
 }
 

@@ -10,6 +10,7 @@
 #include "render/renderers.h"
 
 #include "core/resource_usage.h"
+#include "render/cube_hull.h"
 
 namespace matryoshka {
 
@@ -20,51 +21,6 @@ constexpr uint32_t kTile = 32;
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
-
-struct Hull {
-  // Convex hull of the projected unit cube, relative to the projection of its (0,0,0) corner.
-  double a[8], b[8];
-  int n = 0;
-  double min_a = 0, max_a = 0, min_b = 0, max_b = 0;
-};
-
-Hull project_unit_cube(const Camera& camera) {
-  struct P {
-    double a, b;
-  };
-  P p[8];
-  for (int k = 0; k < 8; ++k) {
-    const Vec3 offset{double(k & 1), double((k >> 1) & 1), double(k >> 2)};
-    p[k] = {dot(camera.screen_x, offset), dot(camera.screen_y, offset)};
-  }
-  std::sort(p, p + 8, [](const P& l, const P& r) { return l.a < r.a || (l.a == r.a && l.b < r.b); });
-  auto cross = [](const P& o, const P& x, const P& y) { return (x.a - o.a) * (y.b - o.b) - (x.b - o.b) * (y.a - o.a); };
-  P h[16];
-  int k = 0;
-  for (int i = 0; i < 8; ++i) {
-    while (k >= 2 && cross(h[k - 2], h[k - 1], p[i]) <= 0) --k;
-    h[k++] = p[i];
-  }
-  for (int i = 6, t = k + 1; i >= 0; --i) {
-    while (k >= t && cross(h[k - 2], h[k - 1], p[i]) <= 0) --k;
-    h[k++] = p[i];
-  }
-  Hull hull;
-  hull.n = std::max(1, k - 1);
-  hull.min_a = hull.max_a = p[0].a;
-  hull.min_b = hull.max_b = p[0].b;
-  for (int i = 0; i < hull.n; ++i) {
-    hull.a[i] = h[i].a;
-    hull.b[i] = h[i].b;
-  }
-  for (int i = 0; i < 8; ++i) {
-    hull.min_a = std::min(hull.min_a, p[i].a);
-    hull.max_a = std::max(hull.max_a, p[i].a);
-    hull.min_b = std::min(hull.min_b, p[i].b);
-    hull.max_b = std::max(hull.max_b, p[i].b);
-  }
-  return hull;
-}
 
 }  // namespace
 
@@ -80,7 +36,7 @@ void reset_image(Image& image, uint32_t width, uint32_t height) {
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace) {
   reset_image(image, camera.width, camera.height);
-  const Hull hull = project_unit_cube(camera);
+  const CubeHull hull = project_unit_cube(camera);
   const Vec3 zero{0, 0, 0};
   const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
   const Vec3 sx = camera.screen_x, sy = camera.screen_y;

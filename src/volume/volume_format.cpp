@@ -1,6 +1,8 @@
 // Byte-level encoding and validation of volume headers and brick table entries.
 #include "volume/volume_format.h"
 
+#include <algorithm>
+#include <cfloat>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -51,6 +53,31 @@ std::string num(double v) {
   return buffer;
 }
 }  // namespace
+
+std::string spacing_problem(const std::array<double, 3>& spacing) {
+  for (int a = 0; a < 3; ++a)
+    if (!(spacing[a] >= kMinSpacing && spacing[a] <= kMaxSpacing))
+      return std::string("spacing[") + char('0' + a) + "] is " + num(spacing[a]) + ", expected 1e-100..1e100";
+  const double lo = std::min({spacing[0], spacing[1], spacing[2]});
+  const double hi = std::max({spacing[0], spacing[1], spacing[2]});
+  if (hi > kMaxSpacingRatio * lo)
+    return "spacing " + num(spacing[0]) + ", " + num(spacing[1]) + ", " + num(spacing[2]) +
+           ": the largest is more than 1e6 times the smallest";
+  return "";
+}
+
+bool values_fit_type(VoxelType type, double min, double max) {
+  double lo = 0, hi = 0;
+  switch (type) {
+    case VoxelType::u8: hi = 255; break;
+    case VoxelType::u16: hi = 65535; break;
+    case VoxelType::i16: lo = -32768; hi = 32767; break;
+    case VoxelType::f32: lo = -double(FLT_MAX); hi = double(FLT_MAX); break;
+    case VoxelType::f64: lo = -DBL_MAX; hi = DBL_MAX; break;
+  }
+  if (!(min >= lo && max <= hi && min <= max)) return false;
+  return is_float_type(type) || (std::floor(min) == min && std::floor(max) == max);
+}
 
 void encode_volume_header(const VolumeHeader& h, uint8_t out[kVolumeHeaderSize]) {
   std::memset(out, 0, kVolumeHeaderSize);
@@ -118,11 +145,17 @@ VolumeHeader decode_volume_header(const uint8_t* p, uint64_t available, const st
     if (!(std::isfinite(h.spacing[a]) && h.spacing[a] > 0))
       fail_format(file, std::string("spacing[") + char('0' + a) + "]", kOffSpacing + 8 * a,
                   "a finite positive number", num(h.spacing[a]));
+    if (!(h.spacing[a] >= kMinSpacing && h.spacing[a] <= kMaxSpacing))
+      fail_format(file, std::string("spacing[") + char('0' + a) + "]", kOffSpacing + 8 * a,
+                  "1e-100 .. 1e100 (see Limits)", num(h.spacing[a]));
     h.origin[a] = load_le<double>(p + kOffOrigin + 8 * a);
     if (!std::isfinite(h.origin[a]))
       fail_format(file, std::string("origin[") + char('0' + a) + "]", kOffOrigin + 8 * a,
                   "a finite number", num(h.origin[a]));
   }
+  if (!spacing_problem(h.spacing).empty())
+    fail_format(file, "spacing", kOffSpacing, "largest spacing at most 1e6 x the smallest (see Limits)",
+                num(h.spacing[0]) + ", " + num(h.spacing[1]) + ", " + num(h.spacing[2]));
   uint64_t voxel_count = 0;
   if (__builtin_mul_overflow(h.dims[0], h.dims[1], &voxel_count) ||
       __builtin_mul_overflow(voxel_count, h.dims[2], &voxel_count))
@@ -133,6 +166,10 @@ VolumeHeader decode_volume_header(const uint8_t* p, uint64_t available, const st
   h.value_mean = load_le<double>(p + kOffMean);
   if (!(std::isfinite(h.value_min) && std::isfinite(h.value_max) && h.value_min <= h.value_max))
     fail_format(file, "value_min/value_max", kOffMin, "finite with min <= max",
+                num(h.value_min) + " / " + num(h.value_max));
+  if (!values_fit_type(h.type, h.value_min, h.value_max))
+    fail_format(file, "value_min/value_max", kOffMin,
+                std::string("values of the voxel type (") + voxel_type_name(h.type) + ")",
                 num(h.value_min) + " / " + num(h.value_max));
   h.brick_count = load_le<uint64_t>(p + kOffBrickCount);
   const BrickGrid grid(h.dims, h.brick_edge);

@@ -20,6 +20,14 @@ constexpr uint64_t kMaxAxis = (1ull << 31) - 1;
 constexpr uint32_t kMinBrickEdge = 2;
 constexpr uint32_t kMaxBrickEdge = 256;
 constexpr uint32_t kDefaultBrickEdge = 32;
+// Spacing limits (formats/volume.md, Limits): every spacing in [1e-100, 1e100] and the largest at
+// most 1e6 times the smallest. The renderer works in voxel-index coordinates, dividing world
+// vectors by the spacing and squaring extents of up to 2^31 spacings; these bounds keep all of it
+// finite and normal in double, and keep a projected cell from degenerating to a sliver whose
+// hull and pixel tests would lose all precision.
+constexpr double kMinSpacing = 1e-100;
+constexpr double kMaxSpacing = 1e100;
+constexpr double kMaxSpacingRatio = 1e6;
 
 enum class BrickEncoding : uint32_t { raw = 0, zstd = 1 };
 constexpr uint32_t kFlagQuantized = 1u << 0;
@@ -87,6 +95,11 @@ struct BrickGrid {
     return b < counts[axis] ? b : counts[axis] - 1;
   }
 };
+
+// "" when the spacing is usable, else what is wrong with it (for an error message).
+std::string spacing_problem(const std::array<double, 3>& spacing);
+// Whether [min, max] lies in the voxel type's range (integers for the integer types).
+bool values_fit_type(VoxelType type, double min, double max);
 
 void encode_volume_header(const VolumeHeader& header, uint8_t out[kVolumeHeaderSize]);
 // Parses and validates every header field; throws FormatError naming the field.
