@@ -302,7 +302,10 @@ TEST(VolumeWriter, AbandonedWriteLeavesNothing) {
   const std::vector<uint8_t> v(512, 3);
   {
     VolumeWriter w(dir.path("a.vol"), d);
-    EXPECT_EQ(directory_entries(dir.root()).size(), 1u);  // the temporary, under another name
+    // The temporary has no name at all (O_TMPFILE) or a hidden pid-tagged one (tests/output_file_test).
+    const auto entries = directory_entries(dir.root());
+    EXPECT_LE(entries.size(), 1u);
+    for (const auto& e : entries) EXPECT_EQ(e.rfind(".a.vol.tmp.", 0), 0u) << e;
     EXPECT_FALSE(std::filesystem::exists(dir.path("a.vol")));
   }
   EXPECT_TRUE(directory_entries(dir.root()).empty());
