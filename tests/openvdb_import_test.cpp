@@ -548,6 +548,48 @@ TEST(OpenVdbImport, EmptyGridIsRefusedUnlessABoxIsGiven) {
   EXPECT_EQ(v.header().value_max, 1.25);
 }
 
+// Issue 14: a few flipped bits put one voxel thousands of voxels away; the dense box would be tens
+// of GB around a handful of active voxels. Refused unless --bbox or --force; with --force the
+// free-disk check still stops a box the disk cannot hold.
+TEST(OpenVdbImport, AbsurdlySparseBoxIsRefusedUnlessAskedFor) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("sparse.vdb"), out = dir.path("sparse.vol");
+  auto grid = openvdb::FloatGrid::create(0.0f);
+  grid->setName("density");
+  grid->tree().setValue(openvdb::Coord(0, 0, 0), 1.0f);
+  grid->tree().setValue(openvdb::Coord(1, 1, 1), 2.0f);
+  grid->tree().setValue(openvdb::Coord(3901, 3303, 3071), 3.0f);  // the box of the issue: 3902 x 3304 x 3072
+  write_grids(in, {grid});
+  const std::string m = expect_refusal(in, out, {});
+  EXPECT_NE(m.find("3902 x 3304 x 3072"), std::string::npos) << m;
+  EXPECT_NE(m.find("only 3 active voxels"), std::string::npos) << m;
+  EXPECT_NE(m.find("--bbox"), std::string::npos) << m;
+  EXPECT_NE(m.find("--force"), std::string::npos) << m;
+  EXPECT_EQ(entries(dir.root()), std::vector<std::string>{"sparse.vdb"});
+  // --force passes the sparsity check; a disk of 1 GB cannot take 158 GB.
+  ::setenv("MATRYOSHKA_FREE_DISK_BYTES", "1000000000", 1);
+  ImportOptions forced;
+  forced.force = true;
+  std::string full;
+  try {
+    import_vdb(in, out, forced);
+  } catch (const Error& e) {
+    full = e.what();  // names the output: it is the output's file system that is too small
+  }
+  ::unsetenv("MATRYOSHKA_FREE_DISK_BYTES");
+  EXPECT_EQ(full.rfind(out, 0), 0u) << full;
+  EXPECT_NE(full.find("1000000000 bytes (1.0 GB) free"), std::string::npos) << full;
+  EXPECT_NE(full.find("needs 178157832192 bytes"), std::string::npos) << full;  // 158.4 GB of voxels + aprons
+  EXPECT_EQ(entries(dir.root()), std::vector<std::string>{"sparse.vdb"});
+  // A box the user chose is imported.
+  ImportOptions box;
+  box.bbox = std::array<int64_t, 6>{0, 0, 0, 3, 3, 3};
+  import_vdb(in, out, box);
+  Volume v(out);
+  EXPECT_EQ(v.dims(), (Dims{4, 4, 4}));
+  EXPECT_EQ(v.voxel(1, 1, 1), 2.0);
+}
+
 TEST(OpenVdbImport, Vec3dMagnitudeAndGridChoice) {
   ScratchDirectory dir;
   const std::string in = dir.path("m.vdb"), out = dir.path("m.vol");

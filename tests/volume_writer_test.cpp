@@ -294,6 +294,51 @@ TEST(VolumeWriter, QuantizationFieldsAreRecorded) {
   EXPECT_EQ(plain.header().quantization_offset, 0.0);
 }
 
+// The size the free-disk check uses is the exact length of the raw file the writer produces.
+TEST(VolumeWriter, RawFileSizeIsKnownBeforeWritingAndRefusedWhenTheDiskIsTooSmall) {
+  ScratchDirectory dir;
+  struct Case {
+    Dims dims;
+    uint32_t edge;
+    VoxelType type;
+  };
+  for (const Case& c : {Case{{8, 8, 8}, 2, VoxelType::u8}, Case{{33, 17, 5}, 16, VoxelType::f32},
+                        Case{{1, 1, 1}, 32, VoxelType::u16}, Case{{40, 3, 70}, 32, VoxelType::f64},
+                        Case{{65, 65, 2}, 64, VoxelType::i16}}) {
+    VolumeDescription d;
+    d.dims = c.dims;
+    d.brick_edge = c.edge;
+    d.type = c.type;
+    const std::string path = dir.path("s.vol");
+    {
+      VolumeWriter w(path, d);
+      const std::vector<uint8_t> slice(c.dims[0] * c.dims[1] * voxel_size(c.type), 0);
+      for (uint64_t z = 0; z < c.dims[2]; ++z) w.write_slices(slice.data(), 1);
+      w.finish();
+    }
+    EXPECT_EQ(raw_volume_file_bytes(d), std::filesystem::file_size(path));
+    // One byte less free than needed: refused before anything is created, both numbers named.
+    const uint64_t need = raw_volume_file_bytes(d);
+    std::filesystem::remove(path);
+    ::setenv("MATRYOSHKA_FREE_DISK_BYTES", std::to_string(need - 1).c_str(), 1);
+    try {
+      VolumeWriter w(path, d);
+      ADD_FAILURE() << "not refused";
+    } catch (const Error& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find("needs " + std::to_string(need) + " bytes"), std::string::npos) << m;
+      EXPECT_NE(m.find(std::to_string(need - 1) + " bytes"), std::string::npos) << m;
+    }
+    ::unsetenv("MATRYOSHKA_FREE_DISK_BYTES");
+    EXPECT_TRUE(directory_entries(dir.root()).empty());
+  }
+  // Metadata of absurd sizes saturates instead of wrapping.
+  VolumeDescription huge;
+  huge.dims = {kMaxAxis, kMaxAxis, kMaxAxis};
+  huge.type = VoxelType::f64;
+  EXPECT_EQ(raw_volume_file_bytes(huge), UINT64_MAX);
+}
+
 TEST(VolumeWriter, AbandonedWriteLeavesNothing) {
   ScratchDirectory dir;
   VolumeDescription d;

@@ -96,7 +96,7 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       int64_t index = -1;
       uint32_t brick = kDefaultBrickEdge;
       int level = 3, threads = 0;
-      bool magnitude = false, json = false;
+      bool magnitude = false, json = false, force = false;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("input", args->input, "Input file")->required();
@@ -111,6 +111,8 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--bbox", args->bbox, "vdb: index box x0 y0 z0 x1 y1 z1 (inclusive)")->expected(6);
     sub->add_option("--range", args->range, "vdb: value range lo hi mapped onto u8/u16")->expected(2);
     sub->add_flag("--magnitude", args->magnitude, "vdb: convert a vec3 grid to its magnitude");
+    sub->add_flag("--force", args->force,
+                  "vdb: import an active box more than 1000x its active voxels and over 1 GiB (refused by default)");
     sub->add_option("--dataset", args->dataset, "hdf5: dataset path, e.g. /volumes/raw");
     sub->add_option("--order", args->order, "hdf5: zyx (last axis is x, default) | xyz (first axis is x)");
     sub->add_option("--index", args->index, "hdf5: index along the 4th axis of a 4D dataset");
@@ -135,6 +137,7 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
         o.bbox = std::array<int64_t, 6>{args->bbox[0], args->bbox[1], args->bbox[2], args->bbox[3], args->bbox[4], args->bbox[5]};
       if (!args->range.empty()) o.range = std::array<double, 2>{args->range[0], args->range[1]};
       o.magnitude = args->magnitude;
+      o.force = args->force;
       o.dataset = args->dataset;
       if (args->order != "zyx" && args->order != "xyz") throw Error("--order takes zyx or xyz", 2);
       o.order_xyz = args->order == "xyz";

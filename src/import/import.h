@@ -46,6 +46,7 @@ struct ImportOptions {
   std::optional<std::array<int64_t, 6>> bbox;  // inclusive index box x0 y0 z0 x1 y1 z1
   std::optional<std::array<double, 2>> range;  // quantisation range for u8/u16 output
   bool magnitude = false;                      // vec3 grids: convert |v|
+  bool force = false;  // import an absurdly sparse active box anyway (see check in openvdb_import)
   // HDF5.
   std::string dataset;
   bool order_xyz = false;  // first HDF5 axis is x (default: last axis is x)

@@ -21,6 +21,7 @@
 #include <mutex>
 #include <type_traits>
 
+#include "core/disk_space.h"
 #include "core/error.h"
 #include "core/progress.h"
 #include "import/buffer_meter.h"
@@ -438,6 +439,22 @@ nlohmann::json describe_vdb(const std::string& path) {
   });
 }
 
+// A few flipped bits in a sparse grid can place one voxel far away: the active bounding box then
+// spans thousands of voxels per axis around a handful of active ones. Refuse a dense box more than
+// 1000 times the active voxels and over 1 GiB unless the user asked for it (--bbox or --force).
+void check_sparse_box(const std::string& input, const std::string& label, const openvdb::CoordBBox& box,
+                      uint64_t active, uint64_t voxel_bytes, bool force) {
+  const openvdb::Coord dim = box.dim();
+  const unsigned __int128 voxels = (unsigned __int128)uint64_t(dim[0]) * uint64_t(dim[1]) * uint64_t(dim[2]);
+  const unsigned __int128 bytes = voxels * voxel_bytes;
+  if (force || bytes <= (unsigned __int128)(1) << 30 || voxels <= (unsigned __int128)active * 1000) return;
+  const uint64_t shown = bytes > UINT64_MAX ? UINT64_MAX : uint64_t(bytes);
+  fail(input, label + ": the active bounding box " + std::to_string(dim[0]) + " x " + std::to_string(dim[1]) + " x " +
+                  std::to_string(dim[2]) + " (" + human_bytes(shown) + " dense) holds only " + std::to_string(active) +
+                  " active voxels (a corrupt or very sparse grid); pass --bbox x0 y0 z0 x1 y1 z1 for the region "
+                  "you want, or --force to import the whole box");
+}
+
 void import_vdb(const std::string& input, const std::string& output, const ImportOptions& options) {
   check_vdb_file(input);
   initialize_openvdb();
@@ -510,6 +527,7 @@ void import_vdb(const std::string& input, const std::string& output, const Impor
     job.box = grid->evalActiveVoxelBoundingBox();
     if (job.box.empty())
       fail(input, label + " has no active voxels (empty active region); pass --bbox x0 y0 z0 x1 y1 z1 to import a box anyway");
+    check_sparse_box(input, label, job.box, grid->activeVoxelCount(), voxel_size(job.conversion.type), options.force);
   }
   file.close();
 

@@ -22,8 +22,8 @@ void import_raw_stream(ByteSource& source, VoxelType input_type, bool big_endian
   if (input_type != description.type) fail(source.path(), "internal: raw import cannot convert types");
   const uint64_t slice_voxels = description.dims[0] * description.dims[1];
   const uint32_t size = voxel_size(input_type);
+  VolumeWriter writer(output, description);  // refuses a volume larger than the free disk first
   std::vector<uint8_t> slice(slice_voxels * size);
-  VolumeWriter writer(output, description);
   Progress progress("import " + source.path(), description.dims[2]);
   for (uint64_t z = 0; z < description.dims[2]; ++z) {
     source.read_exactly(slice.data(), slice.size());
@@ -46,9 +46,10 @@ void import_raw(const std::string& input, const std::string& output, const Impor
   d.encoding = options.encoding;
   d.zstd_level = options.zstd_level;
   validate_description(d, output);
-  const uint64_t needed = checked_multiply(
-      checked_multiply(checked_multiply(d.dims[0], d.dims[1], "voxels"), d.dims[2], "voxels"),
-      voxel_size(d.type), "bytes");
+  uint64_t needed = 0;
+  if (__builtin_mul_overflow(d.dims[0] * d.dims[1] * d.dims[2], uint64_t(voxel_size(d.type)), &needed))
+    fail(input, "--dims " + std::to_string(d.dims[0]) + " " + std::to_string(d.dims[1]) + " " + std::to_string(d.dims[2]) +
+                    " of " + voxel_type_name(d.type) + " is more than 2^64 bytes");
   // Headerless data carry no size of their own: a file longer than --dims/--type/--skip describe is
   // as surely a mistake as a shorter one (open_file_source refuses the shorter).
   std::error_code ec;

@@ -4,7 +4,9 @@
 #include <cstdio>
 #include <filesystem>
 
+#include "core/disk_space.h"
 #include "core/error.h"
+#include "core/memory_cap.h"
 #include "core/resource_usage.h"
 
 namespace matryoshka {
@@ -98,7 +100,33 @@ double median(std::vector<double> v) {
 }
 }  // namespace
 
+namespace {
+// Sizes are checked before anything is opened or allocated: the frame buffers against memory,
+// the outputs against the free disk, the orbit against a frame count that can finish.
+constexpr uint32_t kMaxOrbitFrames = 100000;
+
+void check_render_sizes(const RenderJob& job) {
+  if (job.orbit_frames > kMaxOrbitFrames)
+    throw Error("--orbit " + std::to_string(job.orbit_frames) + " frames: at most " + std::to_string(kMaxOrbitFrames), 2);
+  const uint64_t pixels = uint64_t(job.scene.camera.width) * job.scene.camera.height;
+  const uint64_t frame_bytes = pixels * (4 * sizeof(float) + sizeof(double));  // RGBA + depth
+  const uint64_t memory = available_memory_bytes();
+  if (frame_bytes > memory)
+    throw Error("image " + std::to_string(job.scene.camera.width) + "x" + std::to_string(job.scene.camera.height) +
+                    " needs " + human_bytes(frame_bytes) + " of frame buffers but " + human_bytes(memory) +
+                    " of memory is available; choose a smaller --size",
+                2);
+  // Worst-case PNG (8-bit RGBA, no compression gain, a filter byte per row) and the float PFM.
+  if (!job.depth_path.empty())
+    require_disk_space(job.depth_path, pixels * 4 + 64, "the PFM depth image", "choose a smaller --size or write elsewhere");
+  if (!job.png_path.empty())
+    require_disk_space(job.png_path, pixels * 4 + uint64_t(job.scene.camera.height) * 6 + 4096, "the PNG image",
+                       "choose a smaller --size or write elsewhere");
+}
+}  // namespace
+
 nlohmann::json run_render_job(const RenderJob& job) {
+  check_render_sizes(job);
   RenderSession session(job.scene);
   for (const auto& w : session.warnings()) std::fprintf(stderr, "matryoshka: warning: %s\n", w.c_str());
   session.prepare();
@@ -106,6 +134,7 @@ nlohmann::json run_render_job(const RenderJob& job) {
   if (job.orbit_frames == 0) {
     views.push_back(job.scene.camera);
   } else {
+    views.reserve(job.orbit_frames);
     for (uint32_t k = 0; k < job.orbit_frames; ++k) {
       CameraSpec c = job.scene.camera;
       c.direction.reset();
@@ -138,7 +167,7 @@ nlohmann::json run_render_job(const RenderJob& job) {
   uint64_t active_bytes = active_total * 8 * voxel_size(v.type());
   return {{"renderer", renderer_name(job.scene.renderer)},
           {"volume", job.scene.volume_path},
-          {"tree", job.scene.tree_path},
+          {"tree", session.scene().tree_path},  // the tree used (found beside the volume when not given)
           {"image", job.png_path},
           {"width", job.scene.camera.width},
           {"height", job.scene.camera.height},

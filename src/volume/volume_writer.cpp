@@ -11,6 +11,7 @@
 #include <mutex>
 
 #include "core/checksum.h"
+#include "core/disk_space.h"
 #include "core/error.h"
 
 namespace matryoshka {
@@ -32,6 +33,7 @@ void validate_description(const VolumeDescription& d, const std::string& path) {
       fail(path, "spacing must be finite and positive");
     if (!std::isfinite(d.origin[a])) fail(path, "origin must be finite");
   }
+  if (const std::string problem = spacing_problem(d.spacing); !problem.empty()) fail(path, problem);
   uint64_t voxels = 0;
   if (__builtin_mul_overflow(d.dims[0], d.dims[1], &voxels) || __builtin_mul_overflow(voxels, d.dims[2], &voxels))
     fail(path, "dimensions " + std::to_string(d.dims[0]) + " x " + std::to_string(d.dims[1]) + " x " +
@@ -45,9 +47,50 @@ void validate_description(const VolumeDescription& d, const std::string& path) {
     fail(path, "quantization scale and offset must be finite, scale non-zero");
 }
 
+uint64_t raw_volume_file_bytes(const VolumeDescription& d) {
+  const BrickGrid grid(d.dims, d.brick_edge);
+  // Per axis the bricks have at most two extents: the full one (E+1) and the last one.
+  uint64_t count[3][2], extent[3][2];
+  for (int a = 0; a < 3; ++a) {
+    const uint64_t last = grid.counts[a] - 1;
+    extent[a][0] = grid.extent(0, 0, 0)[a];
+    extent[a][1] = grid.extent(a == 0 ? last : 0, a == 1 ? last : 0, a == 2 ? last : 0)[a];
+    count[a][0] = last;
+    count[a][1] = 1;
+  }
+  // Saturating: a description this large is refused either way.
+  unsigned __int128 total = kRawBrickAlignment;
+  const uint64_t vs = voxel_size(d.type);
+  for (int i = 0; i < 8; ++i) {
+    const int x = i & 1, y = (i >> 1) & 1, z = i >> 2;
+    const unsigned __int128 bricks = (unsigned __int128)count[0][x] * count[1][y] * count[2][z];
+    const unsigned __int128 bytes = (unsigned __int128)extent[0][x] * extent[1][y] * extent[2][z] * vs;
+    total += bricks * ((bytes + kRawBrickAlignment - 1) / kRawBrickAlignment * kRawBrickAlignment);
+  }
+  // The brick written last is followed by the table, padded only to 64 bytes; in index order
+  // (slice mode) that is the all-last brick.
+  const uint64_t last = extent[0][1] * extent[1][1] * extent[2][1] * vs;
+  total -= (last + kRawBrickAlignment - 1) / kRawBrickAlignment * kRawBrickAlignment -
+           (last + kTableAlignment - 1) / kTableAlignment * kTableAlignment;
+  total += (unsigned __int128)grid.brick_count() * kBrickEntrySize;
+  return total > UINT64_MAX ? UINT64_MAX : uint64_t(total);
+}
+
+namespace {
+const VolumeDescription& checked(const VolumeDescription& d, const std::string& path) {
+  validate_description(d, path);
+  if (d.encoding == BrickEncoding::raw)
+    require_disk_space(path, raw_volume_file_bytes(d),
+                       "a " + std::to_string(d.dims[0]) + " x " + std::to_string(d.dims[1]) + " x " +
+                           std::to_string(d.dims[2]) + " " + voxel_type_name(d.type) + " volume",
+                       "free space, write elsewhere, use --encoding zstd, or import a smaller box (--bbox)");
+  return d;
+}
+}  // namespace
+
 VolumeWriter::VolumeWriter(const std::string& path, const VolumeDescription& description)
     : path_(path),
-      description_((validate_description(description, path), description)),
+      description_(checked(description, path)),
       grid_(description.dims, description.brick_edge),
       output_(path),
       statistics_(std::make_unique<Statistics>()) {

@@ -27,8 +27,14 @@ struct VolumeDescription {
 // Checks a description before anything is written; throws Error naming the bad field.
 void validate_description(const VolumeDescription& description, const std::string& path);
 
+// The length of the file a raw-encoded volume of this description takes (header page,
+// page-aligned bricks, table): exact when bricks arrive in index order (slice mode), within 4 KiB
+// otherwise. What the free disk must hold before writing starts.
+uint64_t raw_volume_file_bytes(const VolumeDescription& description);
+
 class VolumeWriter {
  public:
+  // Refuses (Error, before creating anything) a raw volume larger than the free disk space.
   VolumeWriter(const std::string& path, const VolumeDescription& description);
   ~VolumeWriter();
 
