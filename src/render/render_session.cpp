@@ -5,7 +5,9 @@
 #include <cstdio>
 #include <filesystem>
 
+#include "core/disk_space.h"
 #include "core/error.h"
+#include "core/memory_cap.h"
 #include "core/resource_usage.h"
 
 namespace matryoshka {
@@ -139,19 +141,47 @@ double median(std::vector<double> v) {
 }
 }  // namespace
 
+namespace {
+// Sizes are checked before anything is opened or allocated: the frame buffers against memory,
+// the outputs against the free disk, the orbit against a frame count that can finish.
+constexpr uint32_t kMaxOrbitFrames = 100000;
+
+void check_render_sizes(const RenderJob& job) {
+  if (job.orbit_frames > kMaxOrbitFrames)
+    throw Error("--orbit " + std::to_string(job.orbit_frames) + " frames: at most " + std::to_string(kMaxOrbitFrames), 2);
+  const uint64_t pixels = uint64_t(job.scene.camera.width) * job.scene.camera.height;
+  const uint64_t frame_bytes = pixels * (4 * sizeof(float) + sizeof(double));  // RGBA + depth
+  const uint64_t memory = available_memory_bytes();
+  if (frame_bytes > memory)
+    throw Error("image " + std::to_string(job.scene.camera.width) + "x" + std::to_string(job.scene.camera.height) +
+                    " needs " + human_bytes(frame_bytes) + " of frame buffers but " + human_bytes(memory) +
+                    " of memory is available; choose a smaller --size",
+                2);
+  // Worst-case PNG (8-bit RGBA, no compression gain, a filter byte per row) and the float PFM.
+  if (!job.depth_path.empty())
+    require_disk_space(job.depth_path, pixels * 4 + 64, "the PFM depth image", "choose a smaller --size or write elsewhere");
+  if (!job.png_path.empty())
+    require_disk_space(job.png_path, pixels * 4 + uint64_t(job.scene.camera.height) * 6 + 4096, "the PNG image",
+                       "choose a smaller --size or write elsewhere");
+}
+}  // namespace
+
 nlohmann::json run_render_job(const RenderJob& job) {
+  check_render_sizes(job);  // before the volume is opened
   RenderSession session(job.scene);
   for (const auto& w : session.warnings()) std::fprintf(stderr, "matryoshka: warning: %s\n", w.c_str());
   return run_render_job(session, job);
 }
 
 nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, FrameResult* first_frame) {
+  check_render_sizes(job);
   session.set_scene(job.scene);
   session.prepare();
   std::vector<CameraSpec> views;
   if (job.orbit_frames == 0) {
     views.push_back(job.scene.camera);
   } else {
+    views.reserve(job.orbit_frames);
     for (uint32_t k = 0; k < job.orbit_frames; ++k) {
       CameraSpec c = job.scene.camera;
       c.direction.reset();
