@@ -231,10 +231,17 @@ TEST(VolumeCli, InterruptedGenerateRemovesItsTemporary) {
   pid_t pid = -1;
   ASSERT_EQ(posix_spawn(&pid, cli.c_str(), &actions, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&actions);
-  // Wait for the temporary to appear (the writer creates it before any voxel is computed).
+  // Wait until the writer holds its output open: a file in the directory, named or unnamed
+  // (O_TMPFILE shows in /proc/PID/fd as "DIR/#N (deleted)"), created before any voxel is computed.
+  const std::string fd_dir = "/proc/" + std::to_string(pid) + "/fd";
+  const std::string root = fs::canonical(out.root()).string() + "/";
   bool seen = false;
   for (int i = 0; i < 4000 && !seen; ++i) {
-    seen = !entries(out.root()).empty();
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(fd_dir, ec)) {
+      const auto link = fs::read_symlink(e.path(), ec);
+      if (!ec && link.string().rfind(root, 0) == 0) seen = true;
+    }
     if (!seen) std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
   EXPECT_TRUE(seen);
