@@ -2,6 +2,7 @@
 #include <cstdio>
 
 #include "bench/accuracy_bench.h"
+#include "bench/lod_bench.h"
 #include "bench/render_bench.h"
 #include "bench/scale_bench.h"
 #include "bench/tree_bench.h"
@@ -65,6 +66,28 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     commands.add(sub, [o, json, multi] {
       for (const auto& m : *multi) o->multi.push_back(parse_surface(m));
       const nlohmann::json report = run_render_bench(*o);
+      if (!json->empty()) write_json_file(*json, report);
+      return 0;
+    });
+  }
+  {
+    auto* sub = bench->add_subcommand("lod", "Levels of detail: time per frame against error relative to level 0, per level");
+    auto o = std::make_shared<LodBenchOptions>();
+    auto json = std::make_shared<std::string>();
+    sub->add_option("volume", o->volume, "Volume file (its levels: preprocess --levels, or --build-levels here)")->required();
+    sub->add_option("--tree", o->tree, "Level-0 tree (default VOLUME.tree, built compact when missing)");
+    sub->add_option("--iso", o->isovalues, "Opaque isovalue (repeatable)")->required();
+    sub->add_option("--size", o->size, "Image side")->capture_default_str();
+    sub->add_option("--views", o->views, "Generic view directions")->capture_default_str();
+    sub->add_option("--repeats", o->repeats, "Frames per view (median kept)")->capture_default_str();
+    sub->add_option("--zoom", o->zoom, "Camera zoom of every view")->capture_default_str();
+    sub->add_option("--lod-pixels", o->lod_pixels, "render --lod-pixels for the auto level")->capture_default_str();
+    sub->add_option("--build-levels", o->build_levels, "Build N levels first when the volume has none");
+    sub->add_option("--threads", o->threads, "Worker threads (0 = all cores)");
+    sub->add_option("--plot", o->plot, "Write a plot of error against time per frame (.png or .svg)");
+    sub->add_option("--json", *json, "Write the JSON report here");
+    commands.add(sub, [o, json] {
+      const nlohmann::json report = run_lod_bench(*o);
       if (!json->empty()) write_json_file(*json, report);
       return 0;
     });

@@ -35,8 +35,9 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
       double march_step = 0;
       std::vector<std::string> isos;
       uint32_t size = 0, width = 0, height = 0, orbit = 0;
-      double zoom = 0;
-      int threads = 0;
+      double zoom = 0, lod_pixels = 0;
+      int threads = 0, level = -1;
+      std::string lod;
       bool json = false, no_shading = false, no_layer_culling = false;
     };
     auto args = std::make_shared<Args>();
@@ -60,6 +61,12 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--march-step", args->march_step, "Step of --method march, in cell widths (default 0.25)");
     sub->add_option("-o,--output", args->output, "PNG to write")->capture_default_str();
     sub->add_option("--depth", args->depth, "PFM of each pixel's first-hit ray parameter t");
+    sub->add_option("--level", args->level, "Draw this level of detail (0 = full resolution; built by preprocess --levels)")
+        ->check(CLI::NonNegativeNumber);
+    sub->add_option("--lod", args->lod,
+                    "auto (default when levels exist): per frame the coarsest level whose cells span at most "
+                    "--lod-pixels pixels | off: level 0");
+    sub->add_option("--lod-pixels", args->lod_pixels, "Largest cell size, in pixels, --lod auto accepts (default 1)");
     sub->add_option("--orbit", args->orbit, "Render N frames around the volume and report time per frame");
     sub->add_option("--threads", args->threads, "Worker threads (0 = all cores)");
     sub->add_flag("--json", args->json, "Print the JSON report");
@@ -109,6 +116,16 @@ void register_render_commands(CLI::App& app, CommandSet& commands) {
       if (!args->method.empty() && !parse_intersection_method(args->method, job.scene.method))
         throw Error("--method takes exact, marmitt, neubauer, linear or march", 2);
       if (args->march_step > 0) job.scene.march_step = args->march_step;
+      if (!args->lod.empty() && !parse_lod_mode(args->lod, job.scene.lod.mode)) throw Error("--lod takes auto or off", 2);
+      if (args->level >= 0) {
+        if (!args->lod.empty()) throw Error("give --level K or --lod, not both", 2);
+        job.scene.lod.mode = LodMode::fixed;
+        job.scene.lod.level = uint32_t(args->level);
+      }
+      if (args->lod_pixels != 0) {
+        if (!(args->lod_pixels > 0)) throw Error("--lod-pixels must be positive", 2);
+        job.scene.lod.pixels = args->lod_pixels;
+      }
       job.orbit_frames = args->orbit;
       job.png_path = args->output;
       job.depth_path = args->depth;

@@ -4,6 +4,7 @@
 #include "commands.h"
 #include "core/error.h"
 #include "core/parallel.h"
+#include "lod/pyramid_build.h"
 #include "tree/interval_tree.h"
 #include "tree/query_plan.h"
 #include "tree/tree_build.h"
@@ -18,7 +19,8 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       std::string volume, output, tree = "ordered";
       uint64_t memory = 0;
       int threads = 0;
-      uint32_t metacell = 0;
+      uint32_t metacell = 0, levels = 0;
+      std::string downsample = "subsample";
       std::vector<double> range;
       bool json = false;
     };
@@ -33,8 +35,17 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--memory", args->memory, "Memory budget in bytes (default: a quarter of RAM)");
     sub->add_option("--threads", args->threads, "Worker threads (0 = all cores)");
     sub->add_option("--range", args->range, "Keep only cells that can be active for isovalues in LO HI")->expected(2);
+    sub->add_option("--levels", args->levels,
+                    "Also write levels of detail 1..N beside the volume (VOLUME.L<k>.vol/.tree and VOLUME.levels; "
+                    "formats/levels.md), each with half the cells per axis of the one before");
+    sub->add_option("--downsample", args->downsample,
+                    "How a level is made: subsample (default: keeps exact values) | average (1-2-1 tent) | max")
+        ->capture_default_str();
     sub->add_flag("--json", args->json, "Print the build report as JSON");
     commands.add(sub, [args] {
+      PyramidOptions pyramid;
+      if (!parse_downsample_rule(args->downsample, pyramid.rule))
+        throw Error("--downsample takes subsample, average or max", 2);
       TreeBuildOptions o;
       if (!parse_tree_variant(args->tree, o.variant))
         throw Error("unknown tree '" + args->tree + "': expected normal, grouped, ordered or compact", 2);
@@ -50,8 +61,21 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
       VolumeOpenOptions open_options;
       open_options.cache_bytes = brick_cache_bytes_for(o.memory_budget ? o.memory_budget : default_memory_budget());
       Volume volume(args->volume, open_options);
+      if (args->levels) pyramid_dims(volume.dims(), args->levels);  // refuse a bad --levels before any work
       const TreeBuildReport r = build_tree(volume, args->output, o);
-      if (args->json) print_json(r.to_json());
+      nlohmann::json report = r.to_json();
+      if (args->levels) {
+        pyramid.levels = args->levels;
+        pyramid.tree = o;
+        pyramid.memory_budget = o.memory_budget;
+        const PyramidReport p = build_pyramid(volume, pyramid);
+        report["pyramid"] = p.to_json();
+        if (!args->json)
+          std::fprintf(stderr, "wrote %s: %u levels (%s), %.1f%% of the volume's bytes, %.2fs\n", p.manifest.c_str(),
+                       args->levels, downsample_rule_name(p.rule), 100.0 * report["pyramid"]["pyramid_bytes_ratio"].get<double>(),
+                       p.seconds);
+      }
+      if (args->json) print_json(report);
       else
         std::fprintf(stderr, "wrote %s: %s tree, %llu records, %.3f bytes/cell, %.2fs (%.1f M cells/s), peak RSS %.1f MiB\n",
                      r.output.c_str(), tree_variant_name(r.variant), (unsigned long long)r.records,

@@ -6,6 +6,8 @@
 
 #include "core/error.h"
 #include "core/resource_usage.h"
+#include "lod/level_files.h"
+#include "lod/level_select.h"
 
 namespace matryoshka {
 
@@ -28,6 +30,16 @@ RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
     tree_ = std::make_unique<IntervalTree>(scene_.tree_path);
     tree_->check_volume(*volume_);
   }
+  levels_ = std::make_unique<LevelStack>();
+  if (scene_.lod.mode != LodMode::off) {
+    *levels_ = open_levels(*volume_, scene_.renderer == RendererKind::matryoshka);
+    warnings_.insert(warnings_.end(), levels_->warnings.begin(), levels_->warnings.end());
+    if (scene_.lod.mode == LodMode::fixed && scene_.lod.level >= levels_->count())
+      warnings_.push_back("levels: level " + std::to_string(scene_.lod.level) + " is not available (" +
+                          (levels_->manifest_present ? "levels 0.." + std::to_string(levels_->count() - 1) + " are"
+                                                     : "no " + levels_->manifest_path + ": only level 0 is") +
+                          "); rendering level 0");
+  }
   for (const Surface& s : scene_.surfaces) {
     if (!std::isfinite(s.isovalue)) throw Error("isovalue must be finite", 2);
     if (s.isovalue < volume_->header().value_min || s.isovalue > volume_->header().value_max) {
@@ -41,6 +53,32 @@ RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
 
 RenderSession::~RenderSession() = default;
 
+uint32_t RenderSession::level_count() const { return levels_->count(); }
+
+const Volume& RenderSession::level_volume(uint32_t level) const {
+  if (level == 0 || level >= levels_->count()) return *volume_;
+  return *levels_->levels[level - 1].volume;
+}
+
+uint32_t RenderSession::level_for(const CameraSpec& spec) const {
+  const uint32_t count = levels_->count();
+  switch (scene_.lod.mode) {
+    case LodMode::off: return 0;
+    case LodMode::fixed: return scene_.lod.level < count ? scene_.lod.level : 0;
+    case LodMode::automatic: break;
+  }
+  if (count == 1) return 0;
+  const Camera camera = make_camera(spec, volume_->dims(), volume_->header().spacing);
+  return choose_level(level0_cell_pixels(camera, volume_->header().spacing), count, scene_.lod.pixels);
+}
+
+void RenderSession::drop_levels_from(uint32_t level, const std::string& why) {
+  levels_->levels.resize(level - 1);
+  warnings_.push_back("levels: level " + std::to_string(level) + " failed (" + why + "); using levels 0.." +
+                      std::to_string(level - 1));
+  if (prepared_level_ >= level) prepared_ = false;
+}
+
 void RenderSession::set_surfaces(std::vector<Surface> surfaces) {
   if (surfaces.empty()) throw Error("a scene needs at least one isosurface (--iso Q)", 2);
   if (surfaces.size() > MatryoshkaLayers::kMaxSurfaces) throw Error("at most 32 isosurfaces per scene", 2);
@@ -48,14 +86,20 @@ void RenderSession::set_surfaces(std::vector<Surface> surfaces) {
   if (scene_.renderer == RendererKind::matryoshka) prepared_ = false;  // the macrocell grid does not depend on them
 }
 
-void RenderSession::prepare() {
-  if (prepared_) return;
+void RenderSession::prepare() { prepare_level(level_for(scene_.camera)); }
+
+void RenderSession::prepare_level(uint32_t level) {
+  if (prepared_ && prepared_level_ == level) return;
+  const Volume& volume = level_volume(level);
+  IntervalTree* tree = level == 0 ? tree_.get() : levels_->levels[level - 1].tree.get();
+  layers_.reset();  // one level's layers at a time: the finest can be most of the memory
+  macrocells_.reset();
   active_cells_.assign(scene_.surfaces.size(), 0);
   if (scene_.renderer == RendererKind::matryoshka) {
-    layers_ = std::make_unique<MatryoshkaLayers>(volume_->cell_dims());
+    layers_ = std::make_unique<MatryoshkaLayers>(volume.cell_dims());
     const double start = now_seconds();
     for (uint32_t s = 0; s < scene_.surfaces.size(); ++s) {
-      const QueryStats q = tree_->query(*volume_, scene_.surfaces[s].isovalue,
+      const QueryStats q = tree->query(volume, scene_.surfaces[s].isovalue,
                                         [&](std::span<const ActiveCell> cells) { layers_->insert(cells, s); });
       active_cells_[s] = q.active_cells;
     }
@@ -65,10 +109,11 @@ void RenderSession::prepare() {
     layer_seconds_ = now_seconds() - sort_start;
   } else if (scene_.renderer == RendererKind::raycast) {
     const double start = now_seconds();
-    macrocells_ = std::make_unique<MacrocellGrid>(*volume_);
+    macrocells_ = std::make_unique<MacrocellGrid>(volume);
     layer_seconds_ = now_seconds() - start;
   }
   prepared_ = true;
+  prepared_level_ = level;
 }
 
 FrameResult RenderSession::render(const CameraSpec& spec) {
@@ -78,16 +123,29 @@ FrameResult RenderSession::render(const CameraSpec& spec) {
 }
 
 void RenderSession::render(const CameraSpec& spec, FrameResult& r) {
-  prepare();
   r.azimuth = spec.azimuth;
   r.elevation = spec.elevation;
   r.camera = make_camera(spec, volume_->dims(), volume_->header().spacing);
-  const double start = now_seconds();
-  if (scene_.renderer == RendererKind::matryoshka)
-    render_matryoshka_frame(*volume_, *layers_, r.camera, scene_, r.image, r.stats, workspace_);
-  else
-    render_raycast_frame(*volume_, macrocells_.get(), r.camera, scene_, r.image, r.stats);
-  r.seconds = now_seconds() - start;
+  r.level = level_for(spec);
+  for (;;) {
+    try {
+      prepare_level(r.level);
+      const Volume& volume = level_volume(r.level);
+      const Camera camera = r.level == 0 ? r.camera : level_camera(r.camera, levels_->levels[r.level - 1].scale);
+      const double start = now_seconds();
+      if (scene_.renderer == RendererKind::matryoshka)
+        render_matryoshka_frame(volume, *layers_, camera, scene_, r.image, r.stats, workspace_);
+      else
+        render_raycast_frame(volume, macrocells_.get(), camera, scene_, r.image, r.stats);
+      r.seconds = now_seconds() - start;
+      return;
+    } catch (const FormatError& e) {
+      // A coarser level whose bricks turn out corrupt: drop it (and those above) and draw level 0.
+      if (r.level == 0) throw;
+      drop_levels_from(r.level, e.what());
+      r.level = 0;
+    }
+  }
 }
 
 namespace {
@@ -125,7 +183,7 @@ nlohmann::json run_render_job(const RenderJob& job) {
                       {"layers_skipped", f.stats.layers_skipped}, {"entries_skipped", f.stats.entries_skipped},
                       {"prefetched", f.stats.prefetched},
                       {"cells_no_pixel", f.stats.cells_no_pixel}, {"pixels_intersected", f.stats.pixels_intersected},
-                      {"hits", f.stats.hits}});
+                      {"hits", f.stats.hits}, {"level", f.level}});
     if (k == 0) {
       camera_json = f.camera.to_json();
       if (!job.png_path.empty()) write_png(job.png_path, f.image, job.scene.background.data());
@@ -154,6 +212,9 @@ nlohmann::json run_render_job(const RenderJob& job) {
           {"volume_bytes", v.file_size()},
           {"active_cell_voxel_bytes", active_bytes},
           {"camera", camera_json},
+          {"lod", {{"mode", job.scene.lod.mode == LodMode::off ? "off" : job.scene.lod.mode == LodMode::fixed ? "fixed" : "auto"},
+                   {"pixels", job.scene.lod.pixels}, {"levels", session.level_count()},
+                   {"prepared_level", session.prepared_level()}}},
           {"warnings", session.warnings()}};
 }
 

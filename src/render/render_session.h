@@ -22,7 +22,10 @@ struct FrameResult {
   FrameStats stats;
   double seconds = 0;
   double azimuth = 0, elevation = 0;
+  uint32_t level = 0;  // level of detail drawn (0 = full resolution); camera and depth stay in level-0 terms
 };
+
+struct LevelStack;
 
 class RenderSession {
  public:
@@ -46,6 +49,13 @@ class RenderSession {
   double layer_seconds() const { return layer_seconds_; }
   uint64_t layer_bytes() const { return layers_ ? layers_->bytes() : 0; }
   const std::vector<std::string>& warnings() const { return warnings_; }
+  // Levels of detail (src/lod/, formats/levels.md; Scene::lod): levels usable, level 0 included
+  // (1 when the volume has none), the level a frame at `camera` would draw, the level whose
+  // active cells are prepared (what active_cells() and the timings above describe).
+  uint32_t level_count() const;
+  uint32_t level_for(const CameraSpec& camera) const;
+  uint32_t prepared_level() const { return prepared_level_; }
+  const Volume& level_volume(uint32_t level) const;
   // The Matryoshka renderer's frame buffers and knobs (chunk size, prefetching), for tests.
   MatryoshkaWorkspace& workspace() { return workspace_; }
 
@@ -60,6 +70,10 @@ class RenderSession {
   double query_seconds_ = 0, layer_seconds_ = 0;
   std::vector<std::string> warnings_;
   bool prepared_ = false;
+  std::unique_ptr<LevelStack> levels_;  // levels 1.. (empty with LOD off or without levels)
+  uint32_t prepared_level_ = 0;
+  void prepare_level(uint32_t level);
+  void drop_levels_from(uint32_t level, const std::string& why);
 };
 
 // The default tree path for a volume: VOLUME with its extension replaced by ".tree".

@@ -1,5 +1,6 @@
 #include "render/scene.h"
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -141,10 +142,28 @@ Scene load_scene(const std::string& path) {
     if (j.contains("march_step")) s.march_step = j["march_step"].get<double>();
     if (j.contains("renderer") && !parse_renderer(j["renderer"].get<std::string>(), s.renderer))
       fail(path, "renderer must be matryoshka, reference or raycast");
+    if (j.contains("lod")) {
+      const auto& l = j["lod"];
+      if (l.contains("mode") && !parse_lod_mode(l["mode"].get<std::string>(), s.lod.mode))
+        fail(path, "lod.mode must be auto or off");
+      if (l.contains("pixels")) s.lod.pixels = l["pixels"].get<double>();
+      if (!(std::isfinite(s.lod.pixels) && s.lod.pixels > 0)) fail(path, "lod.pixels must be a positive number");
+      if (l.contains("level")) {
+        s.lod.level = l["level"].get<uint32_t>();
+        s.lod.mode = LodMode::fixed;
+      }
+    }
   } catch (const nlohmann::json::exception& e) {
     fail(path, std::string("a field has the wrong type: ") + e.what());
   }
   return s;
+}
+
+bool parse_lod_mode(const std::string& name, LodMode& out) {
+  if (name == "auto") out = LodMode::automatic;
+  else if (name == "off") out = LodMode::off;
+  else return false;
+  return true;
 }
 
 nlohmann::json scene_to_json(const Scene& s) {

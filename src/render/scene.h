@@ -28,6 +28,17 @@ enum class RendererKind { matryoshka, reference, raycast };
 bool parse_renderer(const std::string& name, RendererKind& out);
 const char* renderer_name(RendererKind kind);
 
+// Levels of detail (formats/levels.md): `automatic` picks per frame the coarsest level whose
+// cells span at most `pixels` pixels (level 0 when the volume has no levels); `off` always draws
+// level 0; `fixed` draws `level` (level 0, with a warning, when that level is not available).
+enum class LodMode { automatic, off, fixed };
+bool parse_lod_mode(const std::string& name, LodMode& out);  // "auto", "off"
+struct LodSettings {
+  LodMode mode = LodMode::automatic;
+  uint32_t level = 0;  // for LodMode::fixed
+  double pixels = 1;   // for LodMode::automatic
+};
+
 struct Scene {
   std::string volume_path, tree_path;
   std::vector<Surface> surfaces;
@@ -40,6 +51,7 @@ struct Scene {
   float opaque_threshold = 0.995f;
   // Skip a whole inner layer (and all inside it) once the pixels its box covers are opaque.
   bool layer_culling = true;
+  LodSettings lod;
 };
 
 // Parses "56" or "56:r,g,b,a" (components in [0, 1]).
