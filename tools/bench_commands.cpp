@@ -109,6 +109,7 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--views", o->views, "Orbit frames per isovalue")->capture_default_str();
     sub->add_option("--tree-fraction", o->tree_budget_fraction, "preprocess --memory as a fraction of the cap")->capture_default_str();
     sub->add_option("--threads", o->threads, "Worker threads of each step (0 = all cores)");
+    sub->add_option("--levels", o->levels, "Then build N levels of detail (matryoshka pyramid) under the cap and render --lod auto");
     sub->add_option("--keep", o->keep_directory, "Keep the files in this directory (default: a temporary one, removed)");
     sub->add_option("--json", *json, "Write the JSON report here");
     commands.add(sub, [o, json, dims] {

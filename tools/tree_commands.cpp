@@ -68,12 +68,8 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         pyramid.levels = args->levels;
         pyramid.tree = o;
         pyramid.memory_budget = o.memory_budget;
-        const PyramidReport p = build_pyramid(volume, pyramid);
-        report["pyramid"] = p.to_json();
-        if (!args->json)
-          std::fprintf(stderr, "wrote %s: %u levels (%s), %.1f%% of the volume's bytes, %.2fs\n", p.manifest.c_str(),
-                       args->levels, downsample_rule_name(p.rule), 100.0 * report["pyramid"]["pyramid_bytes_ratio"].get<double>(),
-                       p.seconds);
+        ThreadLimit limit(args->threads);
+        report["pyramid"] = build_pyramid(volume, pyramid).to_json();
       }
       if (args->json) print_json(report);
       else
@@ -81,6 +77,48 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
                      r.output.c_str(), tree_variant_name(r.variant), (unsigned long long)r.records,
                      r.cells ? double(r.tree_bytes) / double(r.cells) : 0.0, r.seconds,
                      r.seconds > 0 ? double(r.cells) / r.seconds / 1e6 : 0.0, double(r.peak_resident_bytes) / (1 << 20));
+      if (args->levels && !args->json)
+        std::fprintf(stderr, "wrote %s: %u levels (%s), %.1f%% of the volume's bytes, %.2fs\n",
+                     report["pyramid"]["manifest"].get<std::string>().c_str(), args->levels,
+                     report["pyramid"]["rule"].get<std::string>().c_str(),
+                     100.0 * report["pyramid"]["pyramid_bytes_ratio"].get<double>(), report["pyramid"]["seconds"].get<double>());
+      return 0;
+    });
+  }
+  {
+    auto* sub = app.add_subcommand("pyramid", "Write levels of detail of a volume (preprocess --levels without the level-0 tree)");
+    struct Args {
+      std::string volume, tree = "ordered", downsample = "subsample";
+      uint32_t levels = 0;
+      uint64_t memory = 0;
+      int threads = 0;
+      bool json = false;
+    };
+    auto args = std::make_shared<Args>();
+    sub->add_option("volume", args->volume, "Volume file (level 0)")->required();
+    sub->add_option("--levels", args->levels, "Levels 1..N to write beside the volume (formats/levels.md)")->required();
+    sub->add_option("--downsample", args->downsample, "subsample (default) | average (1-2-1 tent) | max")->capture_default_str();
+    sub->add_option("--tree", args->tree, "Tree variant of levels up to 2^24 cells (larger levels: compact)")->capture_default_str();
+    sub->add_option("--memory", args->memory, "Memory budget in bytes (default: a quarter of RAM)");
+    sub->add_option("--threads", args->threads, "Worker threads (0 = all cores)");
+    sub->add_flag("--json", args->json, "Print the build report as JSON");
+    commands.add(sub, [args] {
+      ThreadLimit limit(args->threads);
+      PyramidOptions p;
+      if (!parse_downsample_rule(args->downsample, p.rule)) throw Error("--downsample takes subsample, average or max", 2);
+      if (!parse_tree_variant(args->tree, p.tree.variant))
+        throw Error("unknown tree '" + args->tree + "': expected normal, grouped, ordered or compact", 2);
+      p.levels = args->levels;
+      p.memory_budget = args->memory;
+      p.tree.threads = args->threads;
+      VolumeOpenOptions open_options;
+      open_options.cache_bytes = brick_cache_bytes_for(p.memory_budget ? p.memory_budget : default_memory_budget());
+      Volume volume(args->volume, open_options);
+      const PyramidReport r = build_pyramid(volume, p);
+      if (args->json) print_json(r.to_json());
+      else
+        std::fprintf(stderr, "wrote %s: %u levels (%s), %.1f%% of the volume's bytes, %.2fs\n", r.manifest.c_str(), args->levels,
+                     downsample_rule_name(r.rule), 100.0 * r.to_json()["pyramid_bytes_ratio"].get<double>(), r.seconds);
       return 0;
     });
   }

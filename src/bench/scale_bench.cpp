@@ -333,7 +333,7 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
         const std::string png = dir + "/render-" + std::to_string(i) + suffix + ".png";
         const std::string pfm = dir + "/render-" + std::to_string(i) + suffix + ".pfm";
         std::vector<std::string> a{"render", volume, "--tree", tree, "--iso", q, "--size", std::to_string(o.size),
-                                   "--orbit", std::to_string(o.views), "--json", "-o", png, "--depth", pfm};
+                                   "--orbit", std::to_string(o.views), "--json", "-o", png, "--depth", pfm, "--lod", "off"};
         a.insert(a.end(), thread_args.begin(), thread_args.end());
         return Step{"render", a, {volume, tree}, {png, pfm}, true};
       };
@@ -372,6 +372,65 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
     }
   }
 
+  // 5. levels of detail: the pyramid under the same cap, then each isovalue at the level --lod auto picks.
+  nlohmann::json lod = nullptr;
+  if (pipeline_ok && o.levels > 0) {
+    std::vector<std::string> a{"pyramid", volume, "--levels", std::to_string(o.levels), "--tree", o.tree,
+                               "--memory", std::to_string(tree_budget), "--json"};
+    a.insert(a.end(), thread_args.begin(), thread_args.end());
+    std::vector<std::string> outputs{dir + "/scale.levels"};
+    for (uint32_t k = 1; k <= o.levels; ++k)
+      for (const char* ext : {".vol", ".tree"}) outputs.push_back(dir + "/scale.L" + std::to_string(k) + ext);
+    const auto [pyramid_capped, pyramid] = run_step(
+        Step{"pyramid", a, {volume}, outputs, true},
+        [&](const StepOutcome& s) {
+          const double secs = s.child.is_object() ? s.child.value("seconds", s.run.seconds) : s.run.seconds;
+          return std::pair{volume_mb / secs, format_number(volume_mb / secs, 1) + " MB/s"};
+        },
+        "pyramid");
+    lod = {{"levels", o.levels}, {"pyramid_fits_cap", pyramid_capped.run.succeeded() && pyramid_capped.run.capped}};
+    if (pyramid.child.is_object()) {
+      lod["pyramid"] = pyramid.child;
+      for (const auto& row : steps)
+        if (row["step"] == "preprocess" && row.contains("report"))
+          lod["pyramid_seconds_over_preprocess_seconds"] =
+              pyramid.child.value("seconds", 0.0) / std::max(1e-9, row["report"].value("seconds", 0.0));
+      lod["pyramid_bytes_over_volume_bytes"] = pyramid.child.value("pyramid_bytes_ratio", 0.0);
+    }
+    nlohmann::json renders = nlohmann::json::array();
+    for (size_t i = 0; pyramid.run.succeeded() && i < isovalues.size(); ++i) {
+      const std::string q = number_text(isovalues[i]);
+      const std::string png = dir + "/render-" + std::to_string(i) + "-lod.png";
+      std::vector<std::string> r{"render", volume, "--tree", tree, "--iso", q, "--size", std::to_string(o.size),
+                                 "--orbit", std::to_string(o.views), "--json", "-o", png, "--lod", "auto"};
+      r.insert(r.end(), thread_args.begin(), thread_args.end());
+      const auto [rc, ru] = run_step(
+          Step{"render", r, [&] {
+                 std::vector<std::string> in{volume, tree};
+                 in.insert(in.end(), outputs.begin(), outputs.end());
+                 return in;
+               }(), {png}, true},
+          [&](const StepOutcome& s) {
+            const double spf = s.child.is_object() ? s.child.value("seconds_per_frame", 0.0) : 0.0;
+            return std::pair{1000 * spf, format_number(1000 * spf, 1) + " ms/frame"};
+          },
+          "render lod q=" + q);
+      nlohmann::json entry = {{"isovalue", isovalues[i]}, {"fits_cap", rc.run.succeeded() && rc.run.capped}};
+      if (ru.child.is_object()) {
+        entry["seconds_per_frame"] = ru.child.value("seconds_per_frame", 0.0);
+        entry["level"] = ru.child["frames"][0].value("level", 0);
+        entry["active_cells"] = ru.child.value("active_cells", uint64_t(0));
+        entry["query_seconds"] = ru.child.value("query_seconds", 0.0);
+        entry["layer_seconds"] = ru.child.value("layer_seconds", 0.0);
+        if (i < images.size() && images[i].contains("uncapped_seconds_per_frame"))
+          entry["speedup_over_level0"] =
+              images[i]["uncapped_seconds_per_frame"].get<double>() / std::max(1e-9, entry["seconds_per_frame"].get<double>());
+      }
+      renders.push_back(entry);
+    }
+    lod["renders"] = renders;
+  }
+
   uint64_t total_disk = 0;
   std::error_code ec;
   for (const auto& e : fs::directory_iterator(dir, ec))
@@ -396,6 +455,7 @@ nlohmann::json run_scale_bench(const ScaleBenchOptions& o) {
                            {"steps", steps},
                            {"images", images},
                            {"images_identical", identical},
+                           {"lod", lod},
                            {"all_steps_fit", all_fit && pipeline_ok && cap_available},
                            {"directory", dir},
                            {"kept", root.kept()},

@@ -27,6 +27,7 @@ struct ScaleBenchOptions {
   uint32_t size = 512;                 // image side
   uint32_t views = 4;                  // orbit frames per isovalue
   int threads = 0;                     // passed to the children (0 = all cores)
+  uint32_t levels = 0;                 // > 0: then build that many levels of detail (matryoshka pyramid) and render --lod auto
   std::string keep_directory;          // keep the files here; "" = a temporary directory, removed
   std::string executable;              // the matryoshka binary; "" = this process's (/proc/self/exe)
   bool print_table = true;

@@ -85,21 +85,26 @@ struct BrickDownsampler {
     std::array<uint64_t, 3> b0, b1;
     for (int ax = 0; ax < 3; ++ax) {
       b0[ax] = g.brick_of(ax, positions[ax].front());
-      b1[ax] = g.brick_of(ax, positions[ax].back());
+      // The last position from the lowest brick that stores it (as its apron, when it is a brick's
+      // first plane), so no brick is mapped in for nothing.
+      const uint64_t back = positions[ax].back();
+      b1[ax] = std::max(b0[ax], g.brick_of(ax, back > 0 ? back - 1 : 0));
     }
     for (uint64_t bz = b0[2]; bz <= b1[2]; ++bz)
       for (uint64_t by = b0[1]; by <= b1[1]; ++by)
         for (uint64_t bx = b0[0]; bx <= b1[0]; ++bx) {
           const BrickView& v = accessor.get(bx, by, bz);
           const T* voxels = reinterpret_cast<const T*>(v.data);
-          // This brick's share: the positions from its origin up to (not into) the next brick; the
-          // last brick also owns the volume's last voxel plane.
+          // This brick's share: every position it stores (its apron included), except its first
+          // plane when the brick below is read too and already supplied it. Taking the apron from
+          // the lower brick keeps subsampling to 2x2x2 bricks per output brick: reading one plane of
+          // a neighbour would fault in all of its pages.
           std::array<uint64_t, 3> from, to;
           bool empty = false;
           const uint64_t bc[3] = {bx, by, bz};
           for (int ax = 0; ax < 3; ++ax) {
-            const uint64_t first = v.origin[ax];
-            const uint64_t end = bc[ax] + 1 < g.counts[ax] ? v.origin[ax] + g.edge : v.origin[ax] + v.extent[ax];
+            const uint64_t first = v.origin[ax] + (bc[ax] > b0[ax] ? 1 : 0);
+            const uint64_t end = v.origin[ax] + v.extent[ax];
             const auto& p = positions[ax];
             from[ax] = uint64_t(std::lower_bound(p.begin(), p.end(), first) - p.begin());
             to[ax] = uint64_t(std::lower_bound(p.begin(), p.end(), end) - p.begin());
