@@ -246,7 +246,7 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
                   int(col[1] * 255), int(col[2] * 255));
     s += buf;
   };
-  text(w / 2, 14, "level of detail: error against time per frame", ink, 0);
+  text(w / 2, 8, "levels of detail: error against time per frame", ink, 0);
   for (double k = t0; k <= t1; ++k) {
     line(X(std::pow(10, k)), top, X(std::pow(10, k)), h - bottom, grid, 1);
     text(X(std::pow(10, k)), h - bottom + 10, "1e" + std::to_string(int(k)) + " ms", ink, 0);
@@ -259,12 +259,12 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
   line(left, top, left, h - bottom, ink, 1);
   line(left, h - bottom, w - right, h - bottom, ink, 1);
   text(w / 2, h - 34, "ms per frame (log)", ink, 0);
-  text(left, top - 22, "% of pixels: off by > 2/255 (filled), silhouette (open)", ink, -1);
+  text(20, top - 20, "% of pixels off by over 2/255 (filled), silhouette mismatch (open)", ink, -1);
   const Rgb colours[] = {{0.8f, 0.2f, 0.2f}, {0.2f, 0.45f, 0.8f}, {0.2f, 0.6f, 0.3f}, {0.8f, 0.5f, 0.1f}, {0.5f, 0.3f, 0.7f}};
   int n = 0;
   for (const auto& iso : report["isovalues"]) {
     const Rgb col = colours[n % 5];
-    text(w - right, top + 18.0 * n, "q = " + format_number(iso["isovalue"].get<double>()) + " (* = auto)", col, 1);
+    text(w - right, top + 8 + 18.0 * n, "isovalue " + format_number(iso["isovalue"].get<double>()), col, 1);
     double px = -1, py = 0;
     for (const auto& l : iso["levels"]) {
       const double x = X(l["ms_per_frame"]), y = Y(l["pixels_over_2_percent"]), ys = Y(l["silhouette_mismatch_percent"]);
@@ -272,7 +272,7 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
       dot(x, y, 6, col);
       dot(x, ys, 5, col);
       dot(x, ys, 3, Rgb{1, 1, 1});
-      text(x + 9, y - 20, "L" + std::to_string(l["level"].get<int>()) + (l["auto"].get<bool>() ? "*" : ""), col, -1);
+      text(x + 9, y - 20, "level " + std::to_string(l["level"].get<int>()) + (l["auto"].get<bool>() ? " (auto)" : ""), col, -1);
       px = x;
       py = y;
     }

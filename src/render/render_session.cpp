@@ -90,6 +90,7 @@ void RenderSession::prepare() { prepare_level(level_for(scene_.camera)); }
 
 void RenderSession::prepare_level(uint32_t level) {
   if (prepared_ && prepared_level_ == level) return;
+  prepared_ = false;  // until this level's query completes (a corrupt level may throw half-way)
   const Volume& volume = level_volume(level);
   IntervalTree* tree = level == 0 ? tree_.get() : levels_->levels[level - 1].tree.get();
   layers_.reset();  // one level's layers at a time: the finest can be most of the memory
@@ -159,6 +160,7 @@ double median(std::vector<double> v) {
 nlohmann::json run_render_job(const RenderJob& job) {
   RenderSession session(job.scene);
   for (const auto& w : session.warnings()) std::fprintf(stderr, "matryoshka: warning: %s\n", w.c_str());
+  const size_t printed_warnings = session.warnings().size();
   session.prepare();
   std::vector<CameraSpec> views;
   if (job.orbit_frames == 0) {
@@ -190,6 +192,9 @@ nlohmann::json run_render_job(const RenderJob& job) {
       if (!job.depth_path.empty()) write_pfm(job.depth_path, f.image.depth, f.image.width, f.image.height);
     }
   }
+  // Warnings raised while drawing (a level found corrupt) were not printed above.
+  for (size_t w = printed_warnings; w < session.warnings().size(); ++w)
+    std::fprintf(stderr, "matryoshka: warning: %s\n", session.warnings()[w].c_str());
   uint64_t active_total = 0;
   for (uint64_t a : session.active_cells()) active_total += a;
   const Volume& v = session.volume();
