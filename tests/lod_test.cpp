@@ -9,6 +9,7 @@
 #include <fstream>
 
 #include "core/error.h"
+#include "core/memory_cap.h"
 #include "generate/procedural.h"
 #include "lod/level_files.h"
 #include "lod/level_select.h"
@@ -367,6 +368,29 @@ TEST(Lod, MissingStaleAndCorruptLevelsFallBackWithAWarning) {
     EXPECT_TRUE(has_warning(session, "level 2 failed"));
     EXPECT_TRUE(same_image(f.image, level0));
   }
+}
+
+TEST(Lod, PyramidBuildsUnderAMemoryCapSmallerThanTheVolume) {
+  std::string why;
+  if (!memory_cap_available(&why)) GTEST_SKIP() << "no memory cgroup: " << why;
+  ScratchDirectory dir;
+  // 57 MB of voxels under a 40 MiB cap (heap and page cache together).
+  const std::string path = make_volume(dir, "big", Field::sphere, {384, 384, 384}, VoxelType::u8, 32);
+  MemoryCapOptions o;
+  o.limit_bytes = 40ull << 20;
+  o.stderr_path = dir.path("stderr");
+  const MemoryCapResult r = run_with_memory_cap(
+      {MATRYOSHKA_CLI, "pyramid", path, "--levels", "3", "--tree", "compact", "--memory", std::to_string(8 << 20)}, o);
+  ASSERT_TRUE(r.succeeded()) << r.to_json().dump() << bytes_of(dir.path("stderr"));
+  EXPECT_TRUE(r.capped);
+  EXPECT_LE(r.peak_bytes, o.limit_bytes);
+  // The same level built here without a cap, with a budget that holds it whole.
+  Volume v(path);
+  downsample_volume(v, dir.path("free.vol"), DownsampleRule::subsample, uint64_t(1) << 32);
+  EXPECT_TRUE(bytes_of(dir.path("free.vol")) == bytes_of(level_volume_path(path, 1)));
+  const LevelStack levels = open_levels(v, true);
+  EXPECT_EQ(levels.count(), 4u);
+  EXPECT_TRUE(levels.warnings.empty());
 }
 
 TEST(Lod, BadLevelCountsAreRefused) {
