@@ -212,7 +212,8 @@ void downsample_volume(const Volume& finer, const std::string& output, Downsampl
   const uint64_t bricks = grid.brick_count();
   const uint64_t brick_bytes = uint64_t(d.brick_edge + 1) * (d.brick_edge + 1) * (d.brick_edge + 1) * voxel_size(d.type);
   const uint64_t budget = memory_budget ? memory_budget : default_memory_budget();
-  const uint64_t batch = std::clamp<uint64_t>(budget / 4 / brick_bytes, 1, bricks);
+  // A few thousand bricks keep both threads busy; more would only hold memory.
+  const uint64_t batch = std::clamp<uint64_t>(budget / 4 / brick_bytes, 1, std::min<uint64_t>(bricks, 4096));
   std::vector<uint8_t> buffer(batch * brick_bytes);
   Progress progress("downsample " + std::filesystem::path(output).filename().string(), show_progress ? bricks : 0);
   dispatch_voxel_type(d.type, [&](auto tag) {

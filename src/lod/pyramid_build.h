@@ -46,7 +46,7 @@ struct PyramidReport {
 std::vector<Dims> pyramid_dims(const Dims& level0, uint32_t count);
 
 // Writes the level below `finer` to `output` (same type, brick edge and encoding; twice the
-// spacing). Holds at most `memory_budget` / 4 bytes of output bricks; byte-identical output for
+// spacing). Holds at most `memory_budget` / 4 bytes (and 4096) of output bricks; byte-identical output for
 // any budget and thread count.
 void downsample_volume(const Volume& finer, const std::string& output, DownsampleRule rule, uint64_t memory_budget,
                        bool show_progress = false);
