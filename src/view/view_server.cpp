@@ -346,7 +346,7 @@ void Connection::work() {
                                      {"active_cells", active},
                                      {"active_cells_per_surface", session->active_cells()},
                                      {"bytes_touched", server->volume->bytes_touched()},
-                                     {"level", 0},
+                                     {"level", result.level},
                                      {"state", view_state_to_json(state)}};
       const std::string head = json_text(header);
       std::vector<uint8_t> message(LWS_PRE + 4 + head.size() + image.size());
