@@ -253,6 +253,25 @@ async function main() {
     assert(JSON.stringify(after) === JSON.stringify(before), 'left behind: ' + after.filter(f => !before.includes(f)).join(', '));
   });
 
+  await t.step('with levels of detail, zooming out draws a coarser level and zooming in level 0', async () => {
+    const lvol = path.join(dir, 'levels.vol');
+    lib.run(['generate', 'noise', '--dims', '128', '128', '128', '-o', lvol]);
+    lib.run(['preprocess', lvol, '-o', path.join(dir, 'levels.tree'), '--levels', '2']);
+    const v = await lib.startViewer([lvol]);
+    try {
+      const p = await lib.openViewer(browser, v.url);
+      const far = await p.evaluate(() => window.viewer.set({ width: 128, height: 128, zoom: 0.3 }));
+      assert(far.frame.level >= 1, 'zoomed out: level ' + far.frame.level);
+      const status = await p.$eval('#status', el => el.textContent);
+      assert(status.includes('level ' + far.frame.level), 'the status line shows the level: ' + status);
+      const near = await p.evaluate(() => window.viewer.set({ width: 512, height: 512, zoom: 4 }));
+      assert(near.frame.level === 0, 'zoomed in: level ' + near.frame.level);
+      await p.close();
+    } finally {
+      assert((await lib.stopViewer(v)) === 0, 'clean exit');
+    }
+  });
+
   await browser.close();
   fs.rmSync(dir, { recursive: true, force: true });
   t.finish();
