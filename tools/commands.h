@@ -25,6 +25,8 @@ class CommandSet {
 };
 
 void register_commands(CLI::App& app, CommandSet& commands);
+// The process's command line as main() received it (import re-runs itself in a child with it).
+std::vector<std::string>& command_line();
 void register_volume_commands(CLI::App& app, CommandSet& commands);
 void register_tree_commands(CLI::App& app, CommandSet& commands);
 void register_render_commands(CLI::App& app, CommandSet& commands);

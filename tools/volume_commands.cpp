@@ -4,6 +4,8 @@
 
 #include "commands.h"
 #include "core/error.h"
+#include "core/isolation.h"
+#include "core/memory_cap.h"
 #include "core/output_file.h"
 #include "core/parallel.h"
 #include "generate/procedural.h"
@@ -12,6 +14,11 @@
 #include "volume/volume_info.h"
 
 namespace matryoshka {
+
+std::vector<std::string>& command_line() {
+  static std::vector<std::string> line;
+  return line;
+}
 
 void print_json(const nlohmann::json& value) { std::printf("%s\n", value.dump(2).c_str()); }
 
@@ -96,7 +103,8 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       int64_t index = -1;
       uint32_t brick = kDefaultBrickEdge;
       int level = 3, threads = 0;
-      bool magnitude = false, json = false, force = false;
+      bool magnitude = false, json = false, force = false, in_process = false;
+      double time_limit = 3600;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("input", args->input, "Input file")->required();
@@ -113,6 +121,10 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
     sub->add_flag("--magnitude", args->magnitude, "vdb: convert a vec3 grid to its magnitude");
     sub->add_flag("--force", args->force,
                   "vdb: import an active box more than 1000x its active voxels and over 1 GiB (refused by default)");
+    sub->add_option("--time-limit", args->time_limit,
+                    "vdb, hdf5: seconds the library's reader may take (it runs in a child process; 0 = no limit)")
+        ->capture_default_str();
+    sub->add_flag("--in-process", args->in_process, "vdb, hdf5: read in this process (no child, no limits)");
     sub->add_option("--dataset", args->dataset, "hdf5: dataset path, e.g. /volumes/raw");
     sub->add_option("--order", args->order, "hdf5: zyx (last axis is x, default) | xyz (first axis is x)");
     sub->add_option("--index", args->index, "hdf5: index along the 4th axis of a 4D dataset");
@@ -146,6 +158,18 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       o.brick_edge = args->brick;
       o.encoding = encoding_or_fail(args->encoding);
       o.zstd_level = args->level;
+      // libhdf5 and OpenVDB are not hardened against hostile files: run their import in a child
+      // (this command again, with --in-process) so a crash or hang there is a clean error.
+      const ImportFormat actual = o.format == ImportFormat::automatic ? detect_import_format(args->input) : o.format;
+      if (!args->in_process && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5) && !command_line().empty()) {
+        std::vector<std::string> child = command_line();
+        child[0] = "/proc/self/exe";
+        child.push_back("--in-process");
+        IsolationLimits limits;
+        limits.seconds = args->time_limit;
+        limits.data_bytes = std::max<uint64_t>(available_memory_bytes(), 2 * args->memory) + (1ull << 30);
+        return run_isolated(child, args->input, actual == ImportFormat::vdb ? "OpenVDB" : "HDF5", limits);
+      }
       const ImportReport r = import_volume(args->input, args->output, o);
       if (args->json) {
         print_json({{"input", r.input}, {"output", r.output}, {"format", import_format_name(r.format)},

@@ -1,0 +1,66 @@
+// run_isolated (core/isolation): exit codes pass through; a crash or a hang in the child is a clean
+// Error naming the file; and the CLI's OpenVDB/HDF5 import turns a reader that blocks for ever (a
+// FIFO named like a data file) into exit 1 with nothing written.
+#include <gtest/gtest.h>
+#include <sys/stat.h>
+
+#include <chrono>
+#include <filesystem>
+
+#include "core/error.h"
+#include "core/isolation.h"
+#include "test_support.h"
+
+namespace matryoshka {
+namespace {
+
+std::string error_of(const std::vector<std::string>& argv, const IsolationLimits& limits) {
+  try {
+    run_isolated(argv, "input.vdb", "OpenVDB", limits);
+  } catch (const Error& e) {
+    EXPECT_EQ(e.exit_code(), 1);
+    return e.what();
+  }
+  return "";
+}
+
+TEST(Isolation, ExitCodesPassThrough) {
+  EXPECT_EQ(run_isolated({"/bin/sh", "-c", "exit 0"}, "f", "lib", {}), 0);
+  EXPECT_EQ(run_isolated({"/bin/sh", "-c", "exit 2"}, "f", "lib", {}), 2);
+}
+
+TEST(Isolation, CrashAndHangBecomeErrorsNamingTheFile) {
+  const std::string crash = error_of({"/bin/sh", "-c", "kill -SEGV $$"}, {});
+  EXPECT_EQ(crash.rfind("input.vdb: the OpenVDB reader crashed on this file (signal 11", 0), 0u) << crash;
+  IsolationLimits limits;
+  limits.seconds = 0.3;
+  const auto start = std::chrono::steady_clock::now();
+  const std::string hang = error_of({"/bin/sleep", "30"}, limits);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5.0);
+  EXPECT_NE(hang.find("did not finish within the time limit"), std::string::npos) << hang;
+  EXPECT_NE(error_of({"/nonexistent/program"}, {}).find("cannot run"), std::string::npos);
+}
+
+TEST(Isolation, DataLimitStopsARunawayAllocation) {
+  IsolationLimits limits;
+  limits.data_bytes = 64ull << 20;
+  // dd allocates its 1 GiB block buffer up front: refused under a 64 MiB data limit.
+  const int code = run_isolated({"/bin/dd", "if=/dev/zero", "of=/dev/null", "bs=1G", "count=1"}, "f", "lib", limits);
+  EXPECT_NE(code, 0);
+}
+
+TEST(Isolation, CliImportOfABlockingFileStopsAtTheTimeLimit) {
+  testing::ScratchDirectory dir;
+  for (const char* format : {"hdf5", "vdb"}) {
+    const std::string fifo = dir.path(std::string("blocks.") + format);
+    ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+    const auto r = testing::run_cli("import " + fifo + " --format " + format + " --time-limit 1 -o " + dir.path("out.vol"));
+    EXPECT_EQ(r.exit_code, 1) << r.err;
+    EXPECT_NE(r.err.find("blocks."), std::string::npos) << r.err;
+    EXPECT_NE(r.err.find("time limit of 1 s"), std::string::npos) << r.err;
+    EXPECT_FALSE(std::filesystem::exists(dir.path("out.vol")));
+  }
+}
+
+}  // namespace
+}  // namespace matryoshka
