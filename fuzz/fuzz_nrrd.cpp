@@ -1,0 +1,6 @@
+// Fuzz target: the nrrd importer (src/import/nrrd_import.cpp) on the fuzzed file.
+#include "fuzz_import.h"
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  return matryoshka::fuzz::import_one(data, size, matryoshka::ImportFormat::nrrd, ".nhdr");
+}
