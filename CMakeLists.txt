@@ -154,8 +154,8 @@ if(MATRYOSHKA_FUZZ)
 endif()
 
 # --- Reliability: kill -9 at random moments during every writing command (scripts/kill9-test.sh;
-# 2 rounds here, 50 by hand) ---
+# 2 rounds on a 128^3 volume here, 50 on 256^3 by hand) ---
 if(MATRYOSHKA_BUILD_TESTS AND NOT MATRYOSHKA_SANITIZE)
   add_test(NAME Kill9.EveryWritingCommand COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/kill9-test.sh 2 $<TARGET_FILE:matryoshka>)
-  set_tests_properties(Kill9.EveryWritingCommand PROPERTIES TIMEOUT 300)
+  set_tests_properties(Kill9.EveryWritingCommand PROPERTIES TIMEOUT 300 ENVIRONMENT MATRYOSHKA_KILL9_EDGE=128)
 endif()

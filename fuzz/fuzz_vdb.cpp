@@ -11,14 +11,14 @@ void write_seeds(const std::string& dir) {
   openvdb::initialize();
   auto write = [&](const std::string& name, openvdb::GridPtrVec grids) {
     openvdb::io::File file(dir + "/" + name);
-    file.setCompression(name.find("zip") != std::string::npos ? openvdb::io::COMPRESS_ZIP : openvdb::io::COMPRESS_NONE);
+    file.setCompression(name.find("raw") != std::string::npos ? openvdb::io::COMPRESS_NONE : openvdb::io::COMPRESS_ZIP);
     file.write(grids);
     file.close();
   };
   auto f = openvdb::FloatGrid::create(0.0f);
   f->setName("density");
   for (int i = 0; i < 6; ++i) f->tree().setValue(openvdb::Coord(i, i / 2, 1), float(i));
-  write("float.vdb", {f});
+  write("float-raw.vdb", {f});
   write("float-zip.vdb", {f->deepCopy()});
   auto d = openvdb::DoubleGrid::create(-1.0);
   d->setName("phi");

@@ -3,19 +3,21 @@
 # render --depth. After every kill each target must be the old complete file or the new complete
 # file (SHA-256 against a clean run), and after the next successful run the directory must hold
 # exactly what a clean run leaves (same names, same du -sb). Usage: kill9-test.sh [ROUNDS] [CLI]
+# MATRYOSHKA_KILL9_EDGE sets the big volume's edge (default 256; ctest uses 128).
 set -euo pipefail
 rounds="${1:-50}"
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cli="${2:-${MATRYOSHKA_BUILD_DIR:-$root/build}/matryoshka}"
 data="${MATRYOSHKA_DATA:-$root/../shared/data}"
+n="${MATRYOSHKA_KILL9_EDGE:-256}"
 scratch="$(mktemp -d "${TMPDIR:-/tmp}/matryoshka-kill9.XXXXXX")"
 trap 'rm -rf "$scratch"' EXIT
 cd "$scratch"
 
 # Inputs: a big volume (runs long enough to be killed mid-write) and a small one (the "old" file).
-"$cli" generate noise --dims 256 256 256 -o $scratch/big.vol >/dev/null 2>&1
+"$cli" generate noise --dims $n $n $n -o $scratch/big.vol >/dev/null 2>&1
 "$cli" generate sphere --dims 48 48 48 -o $scratch/small.vol >/dev/null 2>&1
-head -c $((256 * 256 * 256)) /dev/urandom > big.raw
+head -c $((n * n * n)) /dev/urandom > big.raw
 head -c $((48 * 48 * 48)) /dev/urandom > small.raw
 "$cli" preprocess $scratch/big.vol -o $scratch/big.tree --tree compact >/dev/null 2>&1
 "$cli" preprocess $scratch/small.vol -o $scratch/small.tree --tree compact >/dev/null 2>&1
@@ -24,8 +26,8 @@ vdb_old="$data/vdb_sphere/sphere.vdb"
 
 # Each command: NAME, then a template with IN (input), OUT (output stem) replaced.
 commands=(
-  "generate|generate noise --dims 256 256 256 -o OUT.vol|generate sphere --dims 48 48 48 -o OUT.vol|OUT.vol"
-  "import-raw|import $scratch/big.raw --format raw --dims 256 256 256 --type u8 -o OUT.vol|import $scratch/small.raw --format raw --dims 48 48 48 --type u8 -o OUT.vol|OUT.vol"
+  "generate|generate noise --dims $n $n $n -o OUT.vol|generate sphere --dims 48 48 48 -o OUT.vol|OUT.vol"
+  "import-raw|import $scratch/big.raw --format raw --dims $n $n $n --type u8 -o OUT.vol|import $scratch/small.raw --format raw --dims 48 48 48 --type u8 -o OUT.vol|OUT.vol"
   "preprocess-normal|preprocess $scratch/big.vol -o OUT.tree --tree normal|preprocess $scratch/small.vol -o OUT.tree --tree normal|OUT.tree"
   "preprocess-grouped|preprocess $scratch/big.vol -o OUT.tree --tree grouped|preprocess $scratch/small.vol -o OUT.tree --tree grouped|OUT.tree"
   "preprocess-ordered|preprocess $scratch/big.vol -o OUT.tree --tree ordered|preprocess $scratch/small.vol -o OUT.tree --tree ordered|OUT.tree"

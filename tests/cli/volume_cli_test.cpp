@@ -231,10 +231,20 @@ TEST(VolumeCli, InterruptedGenerateRemovesItsTemporary) {
   pid_t pid = -1;
   ASSERT_EQ(posix_spawn(&pid, cli.c_str(), &actions, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&actions);
-  // Wait for the temporary to appear (the writer creates it before any voxel is computed).
+  // Wait for the temporary to be open (the writer creates it before any voxel is computed): an
+  // unnamed O_TMPFILE file shows only as an open descriptor into the directory, a named one also
+  // as a directory entry.
+  auto temporary_open = [&] {
+    std::error_code ec;
+    for (const auto& fd : fs::directory_iterator("/proc/" + std::to_string(pid) + "/fd", ec)) {
+      const std::string link = fs::read_symlink(fd.path(), ec).string();
+      if (!ec && link.rfind(out.root().string() + "/", 0) == 0) return true;
+    }
+    return !entries(out.root()).empty();
+  };
   bool seen = false;
   for (int i = 0; i < 4000 && !seen; ++i) {
-    seen = !entries(out.root()).empty();
+    seen = temporary_open();
     if (!seen) std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
   EXPECT_TRUE(seen);
