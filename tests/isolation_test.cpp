@@ -42,6 +42,13 @@ TEST(Isolation, CrashAndHangBecomeErrorsNamingTheFile) {
 }
 
 TEST(Isolation, DataLimitStopsARunawayAllocation) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+  GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";
+#endif
+#endif
   IsolationLimits limits;
   limits.data_bytes = 64ull << 20;
   // dd allocates its 1 GiB block buffer up front: refused under a 64 MiB data limit.
