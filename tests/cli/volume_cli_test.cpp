@@ -231,17 +231,20 @@ TEST(VolumeCli, InterruptedGenerateRemovesItsTemporary) {
   pid_t pid = -1;
   ASSERT_EQ(posix_spawn(&pid, cli.c_str(), &actions, nullptr, argv.data(), environ), 0);
   posix_spawn_file_actions_destroy(&actions);
-  // Wait until the writer holds its output open: a file in the directory, named or unnamed
-  // (O_TMPFILE shows in /proc/PID/fd as "DIR/#N (deleted)"), created before any voxel is computed.
-  const std::string fd_dir = "/proc/" + std::to_string(pid) + "/fd";
-  const std::string root = fs::canonical(out.root()).string() + "/";
+  // Wait for the temporary to be open (the writer creates it before any voxel is computed): an
+  // unnamed O_TMPFILE file shows only as an open descriptor into the directory, a named one also
+  // as a directory entry.
+  auto temporary_open = [&] {
+    std::error_code ec;
+    for (const auto& fd : fs::directory_iterator("/proc/" + std::to_string(pid) + "/fd", ec)) {
+      const std::string link = fs::read_symlink(fd.path(), ec).string();
+      if (!ec && link.rfind(out.root().string() + "/", 0) == 0) return true;
+    }
+    return !entries(out.root()).empty();
+  };
   bool seen = false;
   for (int i = 0; i < 4000 && !seen; ++i) {
-    std::error_code ec;
-    for (const auto& e : fs::directory_iterator(fd_dir, ec)) {
-      const auto link = fs::read_symlink(e.path(), ec);
-      if (!ec && link.string().rfind(root, 0) == 0) seen = true;
-    }
+    seen = temporary_open();
     if (!seen) std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
   EXPECT_TRUE(seen);
