@@ -30,8 +30,8 @@ export LSAN_OPTIONS="suppressions=$root/fuzz/lsan.supp:print_suppressions=0"
 # Memory-cap tests measure RSS under a cgroup limit: ASan's shadow memory and quarantine make
 # those numbers meaningless, so they run in the Release stage only. The Python module is left out
 # here: an instrumented extension cannot load into the uninstrumented interpreter.
-say "ctest under ASan+UBSan (all tests but MemoryCap.*, ScaleBench.*, ViewServer.* (cgroup caps))"
-ctest --test-dir "$build" --output-on-failure -j 2 -E '^(MemoryCap|ScaleBench|ViewServer)\.' 
+say "ctest under ASan+UBSan (all but the cgroup-capped tests: MemoryCap.*, ScaleBench.*, ViewServer.*, *UnderAMemoryCap*)"
+ctest --test-dir "$build" --output-on-failure -j 2 -E '^(MemoryCap|ScaleBench|ViewServer)\.|UnderAMemoryCap' 
 say "ctest passed"
 
 results=()
