@@ -26,7 +26,7 @@ struct ViewOptions {
   uint64_t memory_budget = 0;      // sessions' layers and frame buffers together; 0: default_memory_budget()
   uint32_t max_connections = 16;   // WebSocket sessions at once (each also needs memory)
   double still_seconds = 0.15;     // full-quality frame this long after the last interactive event
-  double frame_target_seconds = 0.04;  // lower the resolution while interacting when frames take longer
+  double frame_target_seconds = 0.03;  // lower the resolution while interacting when frames take longer
   ViewLimits limits;
   bool handle_signals = true;      // SIGINT / SIGTERM stop the server
   double idle_exit_seconds = 0;    // > 0: stop after this long with no connection and no request

@@ -77,17 +77,12 @@
     saveLink.href = saveHref();
     return seq;
   }
-  // Coalesce input to one message per animation frame: the server renders the newest anyway.
-  let pendingInteractive = false, scheduled = false;
+  // Input is sent at once: the server renders only the newest state it has, so a burst of events
+  // costs one frame, and waiting for an animation frame would only add latency.
   let firstInputAt = null;   // time of the oldest input not yet sent: latency counts from the event
   function changed() {
     if (firstInputAt === null) firstInputAt = performance.now();
-    pendingInteractive = true;
-    if (scheduled) return;
-    scheduled = true;
-    const flush = () => { scheduled = false; if (pendingInteractive) { pendingInteractive = false; send(true); } };
-    // Hidden tabs get no animation frames; they still send (a tab dragged by a script, a second window).
-    if (document.visibilityState === 'visible') requestAnimationFrame(flush); else setTimeout(flush, 16);
+    send(true);
   }
 
   // ---- frames ----
