@@ -56,7 +56,9 @@ async function stopViewer(v) {
 function get(host, rawPath, headers = {}) {
   const [hostname, port] = host.split(':');
   return new Promise((resolve, reject) => {
-    const req = http.request({ hostname, port, path: rawPath, method: 'GET', headers }, res => {
+    // A fresh connection per request (agent: false): a kept-alive socket that the server closes after
+    // its idle timeout would race with the next request ("socket hang up").
+    const req = http.request({ hostname, port, path: rawPath, method: 'GET', headers, agent: false }, res => {
       const chunks = [];
       res.on('data', c => chunks.push(c));
       res.on('end', () => resolve({ status: res.statusCode, headers: res.headers, body: Buffer.concat(chunks) }));
