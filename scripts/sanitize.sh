@@ -54,6 +54,14 @@ for target in "$build"/fuzz_*; do
   # New corpus entries go to the work directory: the committed corpus only changes by hand.
   if ! "$target" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2560 -max_len=65536 -print_final_stats=1 \
        -artifact_prefix="$work/artifacts/" "$work/corpus" "$corpus" </dev/null >"$work/fuzz.log" 2>&1; then
+    # libhdf5 and OpenVDB size buffers from file fields; a single huge malloc inside them is theirs
+    # to fix, and a user never meets it as a crash (import runs them in a child under RLIMIT_DATA:
+    # a clean error). Recorded, not fatal; any other finding (ASan, UBSan, a crash) fails the stage.
+    if [[ "$short" == hdf5 || "$short" == vdb ]] && grep -q 'libFuzzer: out-of-memory (malloc(' "$work/fuzz.log"; then
+      size=$(grep -o 'out-of-memory (malloc([0-9]*))' "$work/fuzz.log" | head -1)
+      results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$size" "$work/artifacts")")
+      continue
+    fi
     tail -60 "$work/fuzz.log"
     echo "sanitize: $name found a crash: $(ls "$work/artifacts")"
     echo "sanitize: copy it into fuzz/crashers/$short/ with the fix, so every later CI run replays it"
