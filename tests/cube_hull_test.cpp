@@ -23,16 +23,7 @@ namespace matryoshka {
 namespace {
 
 using testing::ScratchDirectory;
-
-// Bitwise CRC-32 (reflected 0xEDB88320), independent of core/checksum.
-uint32_t reference_crc32(const uint8_t* p, size_t n) {
-  uint32_t c = 0xFFFFFFFFu;
-  for (size_t i = 0; i < n; ++i) {
-    c ^= p[i];
-    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-  }
-  return c ^ 0xFFFFFFFFu;
-}
+using testing::reference_crc32;
 
 // Every hull vertex lies on the bounding rectangle or inside it, the count is within 0..8, and
 // all of it is finite.

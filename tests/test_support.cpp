@@ -98,4 +98,13 @@ std::string sha256_hex(const void* data, size_t size) {
   return std::string(out, 64);
 }
 
+uint32_t reference_crc32(const uint8_t* p, size_t n) {
+  uint32_t c = 0xFFFFFFFFu;
+  for (size_t i = 0; i < n; ++i) {
+    c ^= p[i];
+    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+  }
+  return c ^ 0xFFFFFFFFu;
+}
+
 }  // namespace matryoshka::testing

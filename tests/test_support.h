@@ -38,5 +38,8 @@ CommandResult run_cli(const std::string& arguments);
 
 // SHA-256 of a byte range, as lowercase hex (an independent check against PROVENANCE files).
 std::string sha256_hex(const void* data, size_t size);
+// Bitwise CRC-32 (reflected 0xEDB88320), independent of core/checksum: tests reseal hand-edited
+// headers with it.
+uint32_t reference_crc32(const uint8_t* p, size_t n);
 
 }  // namespace matryoshka::testing

@@ -16,15 +16,7 @@
 namespace matryoshka {
 namespace {
 
-// Independent CRC-32 (reflected polynomial 0xEDB88320, init and final xor 0xFFFFFFFF), bit by bit.
-uint32_t reference_crc32(const uint8_t* p, size_t n) {
-  uint32_t c = 0xFFFFFFFFu;
-  for (size_t i = 0; i < n; ++i) {
-    c ^= p[i];
-    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-  }
-  return c ^ 0xFFFFFFFFu;
-}
+using testing::reference_crc32;
 
 // Little-endian reads done byte by byte, so they do not share code with the encoder.
 uint64_t le(const uint8_t* p, int bytes) {

@@ -22,16 +22,8 @@ namespace matryoshka {
 namespace {
 
 using testing::ScratchDirectory;
+using testing::reference_crc32;
 
-// --- independent helpers (no library code) -------------------------------------------------------
-uint32_t reference_crc32(const uint8_t* p, size_t n) {
-  uint32_t c = 0xFFFFFFFFu;
-  for (size_t i = 0; i < n; ++i) {
-    c ^= p[i];
-    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-  }
-  return c ^ 0xFFFFFFFFu;
-}
 void put(std::vector<uint8_t>& b, size_t at, uint64_t v, int bytes) {
   for (int i = 0; i < bytes; ++i) b[at + i] = uint8_t(v >> (8 * i));
 }
