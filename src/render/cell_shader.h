@@ -96,6 +96,25 @@ class CellShader {
     return active;
   }
 
+  // What load() computed for a cell, kept so the cell can be made current again without reading
+  // its voxels (pixel batches shade cells after the next ones were loaded).
+  struct LoadedCell {
+    uint32_t cell[3];
+    double corner[8];
+    Trilinear field;
+  };
+  void save(LoadedCell& out) const {
+    std::copy(cell_, cell_ + 3, out.cell);
+    std::copy(corner_, corner_ + 8, out.corner);
+    out.field = trilinear_;
+  }
+  void restore(const LoadedCell& in) {
+    std::copy(in.cell, in.cell + 3, cell_);
+    std::copy(in.corner, in.corner + 8, corner_);
+    trilinear_ = in.field;
+    gradients_ready_ = false;
+  }
+
   // Intersects the current cell with the ray of pixel (i, j) for `surfaces`, compositing into
   // `rgba` (premultiplied) and recording the first hit's t in `depth`.
   void shade_pixel(uint32_t surfaces, uint32_t i, uint32_t j, float* rgba, double* depth, FrameStats& stats) {
@@ -105,7 +124,13 @@ class CellShader {
     ++stats.pixels_intersected;
     const Vec3 entry{o.x + t0 * camera_.dir.x - cell_[0], o.y + t0 * camera_.dir.y - cell_[1],
                      o.z + t0 * camera_.dir.z - cell_[2]};
-    const double length = t1 - t0;
+    shade_segment(surfaces, t0, entry, t1 - t0, rgba, depth, stats);
+  }
+
+  // The same for a ray already clipped to the cell: it enters at t0, at `entry` in cell-local
+  // coordinates, and runs `length` inside (pixel_batch.h computes these for many pixels at once).
+  void shade_segment(uint32_t surfaces, double t0, Vec3 entry, double length, float* rgba, double* depth,
+                     FrameStats& stats) {
     struct Hit {
       double s;
       int surface;
@@ -116,8 +141,15 @@ class CellShader {
       const int s = __builtin_ctz(m);
       const Cubic f = trilinear_.along(entry, camera_.dir, scene_.surfaces[s].isovalue);
       double roots[3];
-      const int r = scene_.method == IntersectionMethod::exact ? intersect_exact(f, length, roots)
-                                                               : intersect(scene_.method, f, length, march_step_, roots);
+      int r;
+      if (scene_.method == IntersectionMethod::exact) {
+        // The other methods are kept as published (their float rounding included), so only the
+        // exact one takes the proof of no root first.
+        if (cubic_has_no_root(f, length)) continue;
+        r = intersect_exact(f, length, roots);
+      } else {
+        r = intersect(scene_.method, f, length, march_step_, roots);
+      }
       for (int k = 0; k < r; ++k) hits[n++] = {roots[k], s};
     }
     if (n == 0) return;
@@ -143,18 +175,10 @@ class CellShader {
   }
 
   const Dims& cells() const { return cells_; }
+  const Trilinear& field() const { return trilinear_; }
+  const uint32_t* cell() const { return cell_; }
 
  private:
-  double voxel(int64_t x, int64_t y, int64_t z) {
-    x = std::clamp<int64_t>(x, 0, int64_t(dims_[0]) - 1);
-    y = std::clamp<int64_t>(y, 0, int64_t(dims_[1]) - 1);
-    z = std::clamp<int64_t>(z, 0, int64_t(dims_[2]) - 1);
-    const BrickGrid& g = accessor_.volume().grid();
-    const BrickView& b = accessor_.get(g.brick_of(0, x), g.brick_of(1, y), g.brick_of(2, z));
-    const T* p = reinterpret_cast<const T*>(b.data);
-    return double(p[((z - b.origin[2]) * b.extent[1] + (y - b.origin[1])) * b.extent[0] + (x - b.origin[0])]);
-  }
-
   // Central differences at the 8 corners (one-sided at the volume's faces), in index units, from
   // the 4x4x4 voxels around the cell: one brick lookup when the block lies in one brick.
   void compute_gradients() {
@@ -170,13 +194,51 @@ class CellShader {
         for (int j = 0; j < 4; ++j)
           for (int i = 0; i < 4; ++i) block[k][j][i] = double(p[k * slice + j * row + i]);
     } else {
+      // The block straddles bricks (a quarter of the cells, with 32-voxel bricks) or the volume's
+      // faces: per axis, each of the 4 coordinates (clamped onto the volume) has its brick and
+      // its offset in it, and each row of 4 looks its brick up once unless it crosses into the next.
+      const BrickGrid& g = accessor_.volume().grid();
+      const int64_t start[3] = {x0, y0, z0};
+      uint64_t brick[3][4], local[3][4];
+      for (int a = 0; a < 3; ++a)
+        for (int m = 0; m < 4; ++m) {
+          const uint64_t v = uint64_t(std::clamp<int64_t>(start[a] + m, 0, int64_t(dims_[a]) - 1));
+          brick[a][m] = g.brick_of(a, v);
+          local[a][m] = v - (brick[a][m] << g.shift);
+        }
       for (int k = 0; k < 4; ++k)
-        for (int j = 0; j < 4; ++j)
-          for (int i = 0; i < 4; ++i) block[k][j][i] = voxel(x0 + i, y0 + j, z0 + k);
+        for (int j = 0; j < 4; ++j) {
+          uint64_t current = ~0ull;
+          const T* data = nullptr;
+          uint64_t row = 0, slice = 0;
+          for (int i = 0; i < 4; ++i) {
+            const uint64_t index = g.index(brick[0][i], brick[1][j], brick[2][k]);
+            if (index != current) {
+              const BrickView& view = accessor_.get(index);
+              current = index;
+              data = reinterpret_cast<const T*>(view.data);
+              row = view.extent[0];
+              slice = uint64_t(view.extent[0]) * view.extent[1];
+            }
+            block[k][j][i] = double(data[local[2][k] * slice + local[1][j] * row + local[0][i]]);
+          }
+        }
     }
     // At a face the outer neighbour is clamped onto the face voxel: difference over one step.
     const int64_t c[3] = {int64_t(cell_[0]), int64_t(cell_[1]), int64_t(cell_[2])};
     const int64_t n[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
+    if (c[0] >= 1 && c[1] >= 1 && c[2] >= 1 && c[0] + 2 < n[0] && c[1] + 2 < n[1] && c[2] + 2 < n[2]) {
+      // No corner on a face (nearly every cell): plain central differences, the general case's
+      // arithmetic with span 2.
+      for (int k = 0; k < 8; ++k) {
+        const int bx = (k & 1) + 1, by = ((k >> 1) & 1) + 1, bz = (k >> 2) + 1;
+        corner_gradient_[k] = {(block[bz][by][bx + 1] - block[bz][by][bx - 1]) / 2.0,
+                               (block[bz][by + 1][bx] - block[bz][by - 1][bx]) / 2.0,
+                               (block[bz + 1][by][bx] - block[bz - 1][by][bx]) / 2.0};
+      }
+      gradients_ready_ = true;
+      return;
+    }
     for (int k = 0; k < 8; ++k) {
       const int dx = k & 1, dy = (k >> 1) & 1, dz = k >> 2;
       const int d[3] = {dx, dy, dz};

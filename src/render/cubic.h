@@ -56,14 +56,19 @@ struct Trilinear {
   // f(entry + s * d) - q as a cubic in s.
   Cubic along(Vec3 e, Vec3 d, double q) const {
     Cubic f;
-    f.a = c[7] * d.x * d.y * d.z;
-    f.b = c[4] * d.x * d.y + c[5] * d.y * d.z + c[6] * d.x * d.z +
-          c[7] * (d.x * d.y * e.z + d.x * e.y * d.z + e.x * d.y * d.z);
-    f.c = c[1] * d.x + c[2] * d.y + c[3] * d.z + c[4] * (e.x * d.y + e.y * d.x) + c[5] * (e.y * d.z + e.z * d.y) +
-          c[6] * (e.x * d.z + e.z * d.x) + c[7] * (d.x * e.y * e.z + e.x * d.y * e.z + e.x * e.y * d.z);
-    f.d = (c[0] - q) + c[1] * e.x + c[2] * e.y + c[3] * e.z + c[4] * e.x * e.y + c[5] * e.y * e.z + c[6] * e.x * e.z +
-          c[7] * e.x * e.y * e.z;
+    cubic_along(c, e.x, e.y, e.z, d.x, d.y, d.z, q, f.a, f.b, f.c, f.d);
     return f;
+  }
+  // The same on plain numbers, so a loop over many rays (pixel_batch.cpp) vectorises it with the
+  // very same operations.
+  static inline void cubic_along(const double* c, double ex, double ey, double ez, double dx, double dy, double dz,
+                                 double q, double& a, double& b, double& cc, double& d) {
+    a = c[7] * dx * dy * dz;
+    b = c[4] * dx * dy + c[5] * dy * dz + c[6] * dx * dz + c[7] * (dx * dy * ez + dx * ey * dz + ex * dy * dz);
+    cc = c[1] * dx + c[2] * dy + c[3] * dz + c[4] * (ex * dy + ey * dx) + c[5] * (ey * dz + ez * dy) +
+         c[6] * (ex * dz + ez * dx) + c[7] * (dx * ey * ez + ex * dy * ez + ex * ey * dz);
+    d = (c[0] - q) + c[1] * ex + c[2] * ey + c[3] * ez + c[4] * ex * ey + c[5] * ey * ez + c[6] * ex * ez +
+        c[7] * ex * ey * ez;
   }
 };
 
@@ -83,6 +88,23 @@ inline int quadratic_roots(double a, double b, double c, double out[2]) {
   out[0] = r0;
   out[1] = r1;
   return disc == 0 ? 1 : 2;
+}
+
+// True when f has no root on [0, length], proved by the Bernstein form on that segment: f lies
+// in the convex hull of its four Bernstein coefficients, so when all of them are clearly of one
+// sign, f keeps that sign. "Clearly" is a margin far above the rounding of the coefficients
+// (a few ulps of |a| L^3 + |b| L^2 + |c| L + |d|) and above the touching-root tolerance of
+// cubic_roots_on_segment, so no method can report a root this test rules out. Most rays that
+// enter an active cell miss its surface; this is what makes the miss cheap.
+inline bool cubic_has_no_root(const Cubic& f, double length) {
+  const double l2 = length * length, l3 = l2 * length;
+  const double b0 = f.d, b1 = f.d + f.c * length * (1.0 / 3), b2 = b1 + (f.c * length + f.b * l2) * (1.0 / 3),
+               b3 = f.d + f.c * length + f.b * l2 + f.a * l3;
+  const double margin = 1e-9 * (std::fabs(f.a) * l3 + std::fabs(f.b) * l2 + std::fabs(f.c) * length + std::fabs(f.d) +
+                                std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c));
+  if (b0 > margin) return b1 > margin && b2 > margin && b3 > margin;
+  if (b0 < -margin) return b1 < -margin && b2 < -margin && b3 < -margin;
+  return false;
 }
 
 // One root of a monotone cubic on [lo, hi] with f(lo), f(hi) of opposite signs: Newton steps kept

@@ -2,8 +2,10 @@
 // cells in order: occlusion test of the bounding box, hull rasterisation, intersection.
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -11,12 +13,14 @@
 
 #include "core/resource_usage.h"
 #include "render/cube_hull.h"
+#include "render/pixel_batch.h"
 
 namespace matryoshka {
 
 namespace {
 
-constexpr uint32_t kTile = 32;
+constexpr uint32_t kTile = 32;  // pixels per tile side; also the width of an opaque-bits row
+static_assert(kTile == 32);
 // Pending visits drawn before a layer-culling test, so the test sees a current opacity buffer
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
@@ -29,8 +33,13 @@ void reset_image(Image& image, uint32_t width, uint32_t height) {
     image = Image(width, height);
     return;
   }
-  std::fill(image.rgba.begin(), image.rgba.end(), 0.0f);
-  std::fill(image.depth.begin(), image.depth.end(), std::numeric_limits<double>::infinity());
+  // 24 bytes a pixel (6 MB at 512²): in parallel, by bands of rows.
+  const uint64_t pixels = uint64_t(width) * height, band = uint64_t(width) * 64;
+  tbb::parallel_for(uint64_t(0), (pixels + band - 1) / band, [&](uint64_t k) {
+    const uint64_t begin = k * band, end = std::min(pixels, begin + band);
+    std::fill(image.rgba.begin() + 4 * begin, image.rgba.begin() + 4 * end, 0.0f);
+    std::fill(image.depth.begin() + begin, image.depth.begin() + end, std::numeric_limits<double>::infinity());
+  });
 }
 
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
@@ -42,10 +51,16 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const Vec3 sx = camera.screen_x, sy = camera.screen_y;
   const uint32_t tiles_x = (camera.width + kTile - 1) / kTile, tiles_y = (camera.height + kTile - 1) / kTile;
   std::vector<std::vector<ProjectedCell>>& tiles = workspace.tiles;
-  tiles.resize(uint64_t(tiles_x) * tiles_y);
   // Opaque pixels per tile, carried from chunk to chunk.
   std::vector<uint32_t>& opaque_pixels = workspace.opaque;
-  opaque_pixels.assign(tiles.size(), 0);
+  opaque_pixels.assign(uint64_t(tiles_x) * tiles_y, 0);
+  // The same as bits, a 32-bit row per tile row (kTile = 32), for the per-cell occlusion test.
+  std::vector<uint32_t>& opaque_rows = workspace.opaque_rows;
+  opaque_rows.assign(opaque_pixels.size() * kTile, 0);
+  std::vector<double> isovalues;
+  for (const Surface& surface : scene.surfaces) isovalues.push_back(surface.isovalue);
+  const PixelBatchFrame batch_frame(camera, volume.cell_dims(), isovalues.data(), int(isovalues.size()),
+                                    scene.method == IntersectionMethod::exact);
   std::vector<CellVisit>& order = workspace.order;
   std::vector<CellVisit>& ready = workspace.ready;
   order.clear();
@@ -81,40 +96,93 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
   auto draw = [&](std::vector<CellVisit>& chunk) {
     if (chunk.empty()) return;
-    for (auto& t : tiles) t.clear();
-    for (uint32_t v = 0; v < chunk.size(); ++v) {
-      const CellVisit& c = chunk[v];
-      const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
-      const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
-      // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
-      const double i_lo = std::ceil(a + hull.min_a - 0.5 - eps), i_hi = std::floor(a + hull.max_a - 0.5 + eps);
-      const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
-      if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
-        ++total.cells_no_pixel;
-        continue;
+    // Binning in parallel: part k of the chunk fills its own tile lists, and a tile takes the
+    // parts' lists in part order, which is the chunk's order.
+    const uint64_t tile_count = uint64_t(tiles_x) * tiles_y;
+    const uint32_t parts = uint32_t(std::clamp<uint64_t>(chunk.size() / 4096, 1, uint64_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
+    if (tiles.size() < parts * tile_count) tiles.resize(parts * tile_count);
+    tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
+      std::vector<ProjectedCell>* lists = tiles.data() + part * tile_count;
+      for (uint64_t t = 0; t < tile_count; ++t) lists[t].clear();
+      uint64_t no_pixel = 0;
+      const uint32_t begin = uint32_t(chunk.size() * part / parts), end = uint32_t(chunk.size() * (part + 1) / parts);
+      for (uint32_t v = begin; v < end; ++v) {
+        const CellVisit& c = chunk[v];
+        const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
+        const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
+        // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
+        const double i_lo = std::ceil(a + hull.min_a - 0.5 - eps), i_hi = std::floor(a + hull.max_a - 0.5 + eps);
+        const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
+        if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
+          ++no_pixel;
+          continue;
+        }
+        const ProjectedCell p{v, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
+                              int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
+        for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
+          for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
+            lists[uint64_t(ty) * tiles_x + tx].push_back(p);
       }
-      ProjectedCell p{v, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
-                      int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi)), a, b};
-      for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
-        for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
-          tiles[uint64_t(ty) * tiles_x + tx].push_back(p);
-    }
+      local_stats.local().cells_no_pixel += no_pixel;
+    });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
       using T = decltype(tag);
-      tbb::parallel_for(uint64_t(0), tiles.size(), [&](uint64_t t) {
-        if (tiles[t].empty()) return;
+      tbb::parallel_for(uint64_t(0), tile_count, [&](uint64_t t) {
+        bool empty = true;
+        for (uint32_t part = 0; part < parts && empty; ++part) empty = tiles[part * tile_count + t].empty();
+        if (empty) return;
         FrameStats& st = local_stats.local();
         CellShader<T> shader(volume, camera, scene);
         const TileRect r = tile_rect(t);
         uint32_t opaque = opaque_pixels[t];
+        uint32_t* rows = opaque_rows.data() + t * kTile;  // bit i of row j: pixel (x0 + i, y0 + j) is opaque
         const uint32_t tile_pixels = r.pixels();
-        for (const ProjectedCell& p : tiles[t]) {
+        // (pixel, cell) pairs of consecutive cells, tested together, then solved and shaded in
+        // traversal order: every pixel still sees its cells front to back, and one made opaque
+        // by an earlier pair of the batch takes no later ones. (Culling sees the opacity of the
+        // last flush, which only makes it more conservative.)
+        PixelBatch batch;
+        // The cells with pairs in the batch, by tag (at most one per pair).
+        std::array<typename CellShader<T>::LoadedCell, PixelBatch::kCapacity> loaded_cells;
+        uint32_t batch_cells = 0;
+        auto flush = [&] {
+          if (batch.count == 0) return;
+          const int meeting = test_pixel_batch(batch_frame, batch);
+          st.pixels_intersected += meeting;
+          uint32_t loaded = ~0u;
+          for (int k = 0; meeting && k < batch.count; ++k) {
+            if (!batch.candidates[k]) continue;
+            const int32_t i = batch.i[k], j = batch.j[k];
+            float* rgba = image.pixel(i, j);
+            if (rgba[3] >= scene.opaque_threshold) continue;
+            if (batch.tag[k] != loaded) {
+              loaded = batch.tag[k];
+              shader.restore(loaded_cells[loaded]);
+            }
+            double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
+            shader.shade_segment(uint32_t(batch.candidates[k]), batch.t0[k], {batch.ex[k], batch.ey[k], batch.ez[k]},
+                                 batch.length[k], rgba, depth, st);
+            if (rgba[3] >= scene.opaque_threshold) {
+              rows[j - r.y0] |= 1u << (i - r.x0);
+              ++opaque;
+            }
+          }
+          batch.count = 0;
+          batch_cells = 0;
+        };
+        for (uint32_t part = 0; part < parts; ++part)
+        for (const ProjectedCell& p : tiles[part * tile_count + t]) {
           if (opaque == tile_pixels) {
             ++st.cells_culled;
             continue;
           }
           const int32_t i0 = std::max(p.i0, r.x0), i1 = std::min(p.i1, r.x1), j0 = std::max(p.j0, r.y0), j1 = std::min(p.j1, r.y1);
-          if (all_opaque(i0, i1, j0, j1)) {  // occlusion test over the bounding box
+          // Occlusion test over the bounding box, on the tile's opaque bits.
+          const uint32_t width = uint32_t(i1 - i0 + 1);
+          const uint32_t span = (width >= 32 ? ~0u : ((1u << width) - 1)) << (i0 - r.x0);
+          bool covered = true;
+          for (int32_t j = j0; j <= j1 && covered; ++j) covered = (rows[j - r.y0] & span) == span;
+          if (covered) {
             ++st.cells_culled;
             continue;
           }
@@ -122,24 +190,24 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           ++st.cells_visited;
           const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
           if (!active) continue;
+          const uint32_t cell[3] = {c.x, c.y, c.z};
+          const uint64_t last = batch_frame.last_faces(cell);
+          // The cell takes the next slot, kept only once it has a pair in the batch.
+          shader.save(loaded_cells[batch_cells]);
+          uint32_t tag = ~0u;
           for (int32_t j = j0; j <= j1; ++j)
             for (int32_t i = i0; i <= i1; ++i) {
-              float* rgba = image.pixel(i, j);
-              if (rgba[3] >= scene.opaque_threshold) continue;
-              // Inside the hull (edges counter-clockwise; inclusive so boundary pixels reach the clip).
-              const double pa = i + 0.5 - p.a, pb = j + 0.5 - p.b;
-              bool inside = true;
-              for (int e = 0; e < hull.n && inside; ++e) {
-                const int f = (e + 1) % hull.n;
-                const double cr = (hull.a[f] - hull.a[e]) * (pb - hull.b[e]) - (hull.b[f] - hull.b[e]) * (pa - hull.a[e]);
-                inside = cr >= -1e-9;
+              if ((rows[j - r.y0] >> (i - r.x0)) & 1) continue;
+              if (tag == ~0u) tag = batch_cells++;
+              batch.add(i, j, cell, last, active, loaded_cells[tag].field, tag);
+              if (batch.full()) {
+                flush();  // empties the batch; the cell moves to slot 0 for its remaining pairs
+                if (tag != 0) loaded_cells[0] = loaded_cells[tag];
+                tag = ~0u;
               }
-              if (!inside) continue;
-              double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
-              shader.shade_pixel(active, uint32_t(i), uint32_t(j), rgba, depth, st);
-              if (rgba[3] >= scene.opaque_threshold) ++opaque;
             }
         }
+        flush();
         opaque_pixels[t] = opaque;
       });
     });

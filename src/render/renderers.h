@@ -17,14 +17,14 @@ namespace matryoshka {
 // culled against the opacity buffer, rasterised and intersected.
 struct ProjectedCell {
   uint32_t visit;          // index into the traversal order
-  int32_t i0, i1, j0, j1;  // covered pixel range (inclusive)
-  double a, b;             // screen position of the cell's lowest corner
+  int32_t i0, i1, j0, j1;  // pixel centres in the cell's projected bounding box (inclusive)
 };
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
   std::vector<CellVisit> order;                   // one chunk of the traversal
-  std::vector<std::vector<ProjectedCell>> tiles;  // that chunk's cells per screen tile
+  std::vector<std::vector<ProjectedCell>> tiles;  // that chunk's cells per (binning part, screen tile)
   std::vector<uint32_t> opaque;                   // opaque pixels per tile so far
+  std::vector<uint32_t> opaque_rows;              // the same pixels as bits, one word per tile row
   std::vector<CellVisit> ready;                   // the previous chunk, drawn while `order`'s bricks load
   std::vector<uint8_t> brick_requested;           // bricks prefetched this frame
   bool prefetch_next_frame = false;               // set after a frame that took major page faults

@@ -16,6 +16,7 @@ class BrickAccessor {
   const BrickView& get(uint64_t index) {
     const size_t slot = (index ^ (index >> 7)) & (kSlots - 1);
     if (keys_[slot] != index) {
+      if (slot == size_t((last_index_ ^ (last_index_ >> 7)) & (kSlots - 1))) last_index_ = ~0ull;  // evicted
       views_[slot] = volume_->brick(index);
       keys_[slot] = index;
     }
@@ -24,9 +25,14 @@ class BrickAccessor {
   const BrickView& get(uint64_t bx, uint64_t by, uint64_t bz) { return get(volume_->grid().index(bx, by, bz)); }
 
   // The brick holding cell (x, y, z) — all eight corners are in it, thanks to the apron.
+  // Consecutive cells mostly share a brick, so the last one is checked before the table.
   const BrickView& brick_of_cell(uint64_t x, uint64_t y, uint64_t z) {
     const BrickGrid& g = volume_->grid();
-    return get(g.brick_of(0, x), g.brick_of(1, y), g.brick_of(2, z));
+    const uint64_t index = g.index(g.brick_of(0, x), g.brick_of(1, y), g.brick_of(2, z));
+    if (index == last_index_) return *last_view_;
+    last_view_ = &get(index);
+    last_index_ = index;
+    return *last_view_;
   }
 
  private:
@@ -34,6 +40,8 @@ class BrickAccessor {
   const Volume* volume_;
   std::array<uint64_t, kSlots> keys_;
   std::array<BrickView, kSlots> views_;
+  uint64_t last_index_ = ~0ull;  // brick_of_cell's last brick, whose view is *last_view_
+  const BrickView* last_view_ = nullptr;
 };
 
 }  // namespace matryoshka

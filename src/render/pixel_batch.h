@@ -1,0 +1,79 @@
+// The front half of the per-pixel work of a run of cells, for many (pixel, cell) pairs at once:
+// the clip of each pixel's ray to its cell, and for every surface the cell spans the cubic along
+// the ray with a proof of "no root" (cubic_has_no_root). Most rays that enter an active cell miss
+// its surface, so most pairs end here and only the rest are solved and shaded, one by one.
+//
+// Under a parallel projection all rays share one direction, so every pair runs the same
+// straight-line code: written over arrays, the loop vectorises (an AVX2 build of it is picked at
+// run time where the CPU has it). Pairs come from several cells, because at the sizes that matter a
+// cell covers only 2-3 pixels. The arithmetic is the scalar path's (CellShader::shade_pixel),
+// operation for operation and without fused multiply-adds, so segments and survivors are bit for
+// bit the same; the clip is the exact test of whether a ray meets a cell, so pixels need only lie
+// in their cell's projected bounding box.
+#pragma once
+#include <cstdint>
+
+#include "render/camera.h"
+#include "render/cubic.h"
+#include "volume/volume.h"
+
+namespace matryoshka {
+
+struct PixelBatch {
+  static constexpr int kCapacity = 64;
+  int count = 0;
+  // In, per pair: the pixel; its cell's lowest corner; which of the cell's far faces are the
+  // grid's last (bit a for axis a: the half-open cell is closed there); the surfaces the cell
+  // spans; the cell's trilinear coefficients; and the caller's tag for the cell.
+  int32_t i[kCapacity], j[kCapacity];
+  double x[kCapacity], y[kCapacity], z[kCapacity];
+  uint64_t last[kCapacity];
+  uint64_t surfaces[kCapacity];
+  double c[8][kCapacity];
+  uint32_t tag[kCapacity];
+  // Out: the ray segment inside the cell (its t, length and entry in cell-local coordinates) and
+  // the surfaces whose crossing is not ruled out (0 when the ray misses the cell or all of them).
+  double t0[kCapacity], length[kCapacity], ex[kCapacity], ey[kCapacity], ez[kCapacity];
+  uint64_t candidates[kCapacity];
+
+  bool full() const { return count == kCapacity; }
+  void add(int32_t pi, int32_t pj, const uint32_t cell[3], uint64_t last_faces, uint32_t cell_surfaces,
+           const Trilinear& field, uint32_t cell_tag) {
+    const int k = count++;
+    i[k] = pi, j[k] = pj;
+    x[k] = cell[0], y[k] = cell[1], z[k] = cell[2];
+    last[k] = last_faces;
+    surfaces[k] = cell_surfaces;
+    for (int m = 0; m < 8; ++m) c[m][k] = field.c[m];
+    tag[k] = cell_tag;
+  }
+};
+
+// What stays the same for every cell of a frame.
+struct PixelBatchFrame {
+  const Camera* camera = nullptr;
+  Vec3 inverse_dir;
+  Dims cells{};
+  double isovalues[32] = {};
+  bool prove_no_root = true;  // the exact method; the others solve every surface the ray meets
+  PixelBatchFrame(const Camera& camera, const Dims& cells, const double* isovalues, int surfaces, bool exact);
+  // Bit a set when cell coordinate v on axis a is the grid's last.
+  uint64_t last_faces(const uint32_t cell[3]) const {
+    return uint64_t(uint64_t(cell[0]) + 1 == cells[0]) | uint64_t(uint64_t(cell[1]) + 1 == cells[1]) << 1 |
+           uint64_t(uint64_t(cell[2]) + 1 == cells[2]) << 2;
+  }
+};
+
+// Fills the outputs of every pair. Returns how many pairs' rays meet their cell. Runs the AVX2
+// build of the loop where the CPU has AVX2, the baseline build otherwise; both are exported so
+// tests can hold each to the scalar reference.
+int test_pixel_batch(const PixelBatchFrame& frame, PixelBatch& batch);
+int test_pixel_batch_baseline(const PixelBatchFrame& frame, PixelBatch& batch);
+int test_pixel_batch_avx2(const PixelBatchFrame& frame, PixelBatch& batch);  // only where pixel_batch_has_avx2()
+bool pixel_batch_has_avx2();
+
+// The same, one pair at a time in plain scalar code (clip_to_cell, Trilinear::along,
+// cubic_has_no_root): the reference the batch is tested against.
+int test_pixel_batch_scalar(const PixelBatchFrame& frame, PixelBatch& batch);
+
+}  // namespace matryoshka
