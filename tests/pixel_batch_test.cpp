@@ -9,6 +9,7 @@
 #include <random>
 
 #include "render/camera.h"
+#include "render/cube_hull.h"
 #include "render/cubic.h"
 #include "render/intersect.h"
 #include "render/pixel_batch.h"
@@ -95,9 +96,10 @@ TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
     spec.height = 48 + rng() % 64;
     spec.azimuth = trial % 4 == 0 ? 90.0 * (rng() % 4) : 180 * u(rng);
     spec.elevation = trial % 4 == 0 ? (rng() % 2 ? 0.0 : 90.0) : 89 * u(rng);
-    spec.zoom = 1 + 3 * (u(rng) + 1);
+    spec.zoom = 1 + 0.5 * (u(rng) + 1);  // cells of 2-5 pixels, all on the screen
     const std::array<double, 3> spacing = trial % 3 ? std::array<double, 3>{1, 1, 1} : std::array<double, 3>{0.5, 2, 1.25};
     const Camera camera = make_camera(spec, dims, spacing);
+    const CubeHull hull = project_unit_cube(camera);
     const int surfaces = 1 + trial % 4;
     double isovalues[32];
     for (int s = 0; s < surfaces; ++s) isovalues[s] = 0.3 * u(rng);
@@ -114,9 +116,11 @@ TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
         const double a = camera.screen_a(corner), b = camera.screen_b(corner);
         const uint32_t mask = surfaces == 32 ? ~0u : (1u << surfaces) - 1;
         for (int k = 0; k < 12 && !batch.full(); ++k) {
-          // Pixels exist only on the screen (the renderer clamps the box to it).
-          const int32_t i = std::clamp(int32_t(std::floor(a + 3 * u(rng))), 0, int32_t(spec.width) - 1);
-          const int32_t j = std::clamp(int32_t(std::floor(b + 3 * u(rng))), 0, int32_t(spec.height) - 1);
+          // Pixels of the cell's projected box and a pixel around it; only on the screen, as the
+          // renderer clamps the box to it.
+          std::uniform_real_distribution<double> ua(hull.min_a - 1, hull.max_a + 1), ub(hull.min_b - 1, hull.max_b + 1);
+          const int32_t i = std::clamp(int32_t(std::floor(a + ua(rng))), 0, int32_t(spec.width) - 1);
+          const int32_t j = std::clamp(int32_t(std::floor(b + ub(rng))), 0, int32_t(spec.height) - 1);
           batch.add(i, j, cell, frame.last_faces(cell), mask & uint32_t(rng() | 1), field, uint32_t(c));
         }
       }
