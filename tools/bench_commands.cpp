@@ -62,6 +62,10 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--repeats", o->repeats, "Frames per view (median kept)")->capture_default_str();
     sub->add_option("--threads", o->threads, "Worker threads (0 = all cores)");
     sub->add_flag("!--no-baseline", o->baseline, "Skip the ray-casting baseline");
+    sub->add_option("--peer", o->peer, "The mesh peer's compare.sh or its directory (default ../shared/peers/embree)");
+    sub->add_flag("!--no-peer", o->use_peer, "Skip the mesh peer (flying edges + Embree)");
+    sub->add_option("--peer-views", o->peer_views, "Views of the peer comparison (elevation 25, azimuths 30 + 360k/N)")->check(CLI::Range(1u, 360u));
+    sub->add_option("--scratch", o->scratch_directory, "Directory for trees, imports and the peer's raw copy")->capture_default_str();
     sub->add_option("--json", *json, "Write the JSON report here");
     commands.add(sub, [o, json, multi] {
       for (const auto& m : *multi) o->multi.push_back(parse_surface(m));

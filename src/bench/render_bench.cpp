@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "bench/bench_util.h"
+#include "bench/mesh_peer.h"
 #include "core/error.h"
 #include "core/parallel.h"
 #include "core/resource_usage.h"
@@ -85,6 +86,50 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     FrameResult warm;
     session.render(views[0], warm);
   }
+  // The mesh peer, on its own views (ours matched to them), back to back with ours.
+  std::string peer_script, peer_raw, peer_note;
+  if (o.use_peer) {
+    peer_script = find_mesh_peer(o.peer);
+    if (peer_script.empty()) {
+      peer_note = "the mesh peer is not here (" + (o.peer.empty() ? std::string("../shared/peers/embree") : o.peer) +
+                  "/compare.sh); its comparison is skipped";
+    } else {
+      try {
+        peer_raw = write_raw_for_peer(session.volume(), volume_path, o.scratch_directory);
+      } catch (const Error& e) {
+        peer_note = std::string("the mesh peer is skipped: ") + e.what();
+        peer_script.clear();
+      }
+    }
+  }
+  const std::vector<CameraSpec> peer_views = mesh_peer_views(o.peer_views, o.size);
+  Table tp({"isovalue", "matryoshka ms/frame", "peer ms/frame", "ratio", "isovalue change ms", "peer extract+BVH+frame ms",
+            "peer triangles"});
+  nlohmann::json peer_rows = nlohmann::json::array();
+  auto compare_with_peer = [&](double q, double change_seconds, nlohmann::json& row) {
+    if (peer_script.empty()) return;
+    // Ours just before and just after the peer, so drift in the machine's speed shows and averages out.
+    const Timing before = time_frames(session, peer_views, o.repeats);
+    const MeshPeerResult peer = run_mesh_peer(peer_script, peer_raw, session.volume(), q, o.size, o.peer_views);
+    if (!peer.available) {
+      peer_note = peer.note;
+      peer_script.clear();
+      return;
+    }
+    const Timing after = time_frames(session, peer_views, o.repeats);
+    const double ours = 0.5 * (before.seconds_per_frame + after.seconds_per_frame);
+    const double peer_change = peer.extract_seconds + peer.bvh_seconds + peer.first_frame_seconds;
+    nlohmann::json p = {{"isovalue", q}, {"seconds_per_frame", ours}, {"seconds_per_frame_before", before.seconds_per_frame},
+                        {"seconds_per_frame_after", after.seconds_per_frame}, {"peer_seconds_per_frame", peer.seconds_per_frame},
+                        {"ratio_to_peer", ours / peer.seconds_per_frame}, {"isovalue_change_seconds", change_seconds},
+                        {"peer_isovalue_change_seconds", peer_change}, {"peer_triangles", peer.triangles},
+                        {"peer_bvh_bytes", peer.bvh_bytes}, {"peer", peer.report}};
+    row["mesh_peer"] = p;
+    peer_rows.push_back(p);
+    tp.add({format_number(q, 2), format_number(1000 * ours, 2), format_number(1000 * peer.seconds_per_frame, 2),
+            format_number(ours / peer.seconds_per_frame, 2) + "x", format_number(1000 * change_seconds, 1),
+            format_number(1000 * peer_change, 1), std::to_string(peer.triangles)});
+  };
   for (double q : o.isovalues) {
     const std::vector<Surface> surfaces = {Surface{q, {0.9f, 0.8f, 0.6f}, 1.0f}};
     const double change_start = now_seconds();
@@ -109,6 +154,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       baseline = format_number(1000 * r.seconds_per_frame, 2);
       ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
     }
+    compare_with_peer(q, change, row);
     report["table2"].push_back(row);
     t2.add({format_number(q, 2), std::to_string(session.active_cells()[0]), format_number(1000 * m.seconds_per_frame, 2),
             baseline, ratio, format_number(1000 * change, 1), std::to_string(m.stats.cells_visited / views.size()),
@@ -116,6 +162,12 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
   }
   std::printf("Table 2: opaque isosurfaces one at a time, %ux%u, mean over %u generic views (median of %d frames each)\n%s",
               o.size, o.size, o.views, o.repeats, t2.str().c_str());
+  if (!peer_rows.empty()) {
+    std::printf("\nAgainst the mesh peer (flying edges + Embree), %ux%u, its %u views (elevation 25), back to back\n%s",
+                o.size, o.size, o.peer_views, tp.str().c_str());
+  }
+  if (!peer_note.empty()) std::printf("\nmesh peer: %s\n", peer_note.c_str());
+  report["mesh_peer"] = {{"rows", peer_rows}, {"note", peer_note}, {"views", o.peer_views}};
   if (!o.multi.empty()) {
     RenderSession session(scene_for(o.multi, RendererKind::matryoshka));
     const Timing m = time_frames(session, views, o.repeats);
@@ -134,6 +186,19 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       t3["speedup_vs_raycast"] = r.seconds_per_frame / m.seconds_per_frame;
       baseline = format_number(1000 * r.seconds_per_frame, 2);
       ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
+    }
+    if (!peer_script.empty() && !peer_rows.empty()) {
+      // The yardstick: the translucent scene against the peer's opaque frame of the first surface.
+      const Timing on_peer_views = time_frames(session, peer_views, o.repeats);
+      double peer_seconds = 0;
+      for (const auto& p : peer_rows)
+        if (p["isovalue"].get<double>() == o.multi[0].isovalue) peer_seconds = p["peer_seconds_per_frame"].get<double>();
+      if (peer_seconds > 0) {
+        t3["peer_views_seconds_per_frame"] = on_peer_views.seconds_per_frame;
+        t3["ratio_to_peer_opaque_first_surface"] = on_peer_views.seconds_per_frame / peer_seconds;
+        std::printf("\nTable 3 scene on the peer's views: %.2f ms/frame, %.2fx the peer's opaque frame of isovalue %g\n",
+                    1000 * on_peer_views.seconds_per_frame, on_peer_views.seconds_per_frame / peer_seconds, o.multi[0].isovalue);
+      }
     }
     report["table3"] = t3;
     Table t({"isovalues / opacities", "matryoshka ms/frame", "raycast ms/frame", "speedup"});

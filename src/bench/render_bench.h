@@ -20,6 +20,11 @@ struct RenderBenchOptions {
   int repeats = 3;                     // frames per view; the median is kept
   int threads = 0;
   bool baseline = true;
+  // The mesh peer (flying edges + Embree): compare.sh or its directory; "" looks in
+  // ../shared/peers/embree. Skipped with a note when it is missing or cannot run.
+  std::string peer;
+  bool use_peer = true;
+  uint32_t peer_views = 8;
   std::string scratch_directory = "/tmp/matryoshka-bench";
 };
 

@@ -60,6 +60,49 @@ TEST(BenchCli, TreesReportsEveryStructureAndEachDeliversTheTableScansCells) {
   }
 }
 
+// bench render against the mesh peer: a stand-in compare.sh checks what it is given (the raw copy's
+// size and type, dims, isovalue, size, views) and answers in the peer's JSON; a missing peer is a
+// note in the report, not a failure.
+TEST(BenchCli, RenderRunsTheMeshPeerOnItsViewsOrSaysWhyNot) {
+  ScratchDirectory dir;
+  ASSERT_EQ(run_cli("generate sphere --dims 24 20 16 -o " + dir.path("s.vol")).exit_code, 0);
+  std::filesystem::create_directories(dir.path("peer"));
+  {
+    std::ofstream f(dir.path("peer/compare.sh"));
+    f << "#!/bin/bash\nset -eu\n"
+         "[[ $# -eq 8 && $2 == 24 && $3 == 20 && $4 == 16 && $5 == uint8 && $7 == 64 && $8 == 3 ]] || { echo bad args $@; exit 3; }\n"
+         "[[ $(stat -c %s \"$1\") == 7680 ]] || { echo bad raw; exit 4; }\n"
+         "echo building >&2\n"
+         "echo \"{\\\"fe\\\": {\\\"fe_median_s\\\": 0.5}, \\\"peer\\\": {\\\"seconds_per_frame\\\": 0.25, "
+         "\\\"first_frame_s\\\": 0.3, \\\"bvh_build_median_s\\\": 0.2, \\\"triangles\\\": 1234, \\\"iso\\\": $6}}\"\n";
+  }
+  const std::string common = "bench render " + dir.path("s.vol") + " --iso 100 --multi 100:1,1,1,0.5 --size 64 --views 2 --repeats 1 "
+                             "--no-baseline --peer-views 3 --scratch " + dir.path("scratch") + " --json " + dir.path("r.json");
+  auto r = run_cli(common + " --peer " + dir.path("peer"));
+  ASSERT_EQ(r.exit_code, 0) << r.err << r.out;
+  EXPECT_NE(r.out.find("Against the mesh peer"), std::string::npos) << r.out;
+  auto j = read_json(dir.path("r.json"));
+  ASSERT_EQ(j["mesh_peer"]["rows"].size(), 1u) << j["mesh_peer"].dump();
+  const auto& row = j["table2"][0]["mesh_peer"];
+  EXPECT_EQ(row["peer_seconds_per_frame"].get<double>(), 0.25);
+  EXPECT_EQ(row["peer_triangles"].get<uint64_t>(), 1234u);
+  EXPECT_DOUBLE_EQ(row["peer_isovalue_change_seconds"].get<double>(), 0.5 + 0.2 + 0.3);
+  EXPECT_DOUBLE_EQ(row["ratio_to_peer"].get<double>(), row["seconds_per_frame"].get<double>() / 0.25);
+  EXPECT_EQ(row["peer"]["peer"]["iso"].get<double>(), 100.0);
+  EXPECT_TRUE(j["table3"].contains("ratio_to_peer_opaque_first_surface"));
+  // A peer that is not there, and one that fails: notes, exit 0, no peer rows.
+  for (const std::string& peer : {dir.path("nowhere"), dir.path("peer-fails")}) {
+    std::filesystem::create_directories(dir.path("peer-fails"));
+    std::ofstream(dir.path("peer-fails/compare.sh")) << "echo vtk is missing; exit 1\n";
+    r = run_cli(common + " --peer " + peer);
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    j = read_json(dir.path("r.json"));
+    EXPECT_TRUE(j["mesh_peer"]["rows"].empty());
+    EXPECT_NE(j["mesh_peer"]["note"].get<std::string>(), "") << peer;
+    EXPECT_NE(r.out.find("mesh peer:"), std::string::npos) << r.out;
+  }
+}
+
 TEST(BenchCli, AccuracyJsonContractExactHasNoMissesAndPlotsArePngAndSvg) {
   ScratchDirectory dir;
   ASSERT_EQ(run_cli("generate marschner-lobb --dims 24 24 24 -o " + dir.path("m.vol")).exit_code, 0);
