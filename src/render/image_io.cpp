@@ -12,13 +12,19 @@
 #include <limits>
 #include <sstream>
 
+#include "core/huge_pages.h"
+
 #include "core/error.h"
 #include "core/output_file.h"
 
 namespace matryoshka {
 
-Image::Image(uint32_t w, uint32_t h)
-    : width(w), height(h), rgba(uint64_t(w) * h * 4, 0.0f), depth(uint64_t(w) * h, std::numeric_limits<double>::infinity()) {}
+Image::Image(uint32_t w, uint32_t h) : width(w), height(h) {
+  reserve_in_huge_pages(rgba, uint64_t(w) * h * 4);
+  reserve_in_huge_pages(depth, uint64_t(w) * h);
+  rgba.assign(uint64_t(w) * h * 4, 0.0f);
+  depth.assign(uint64_t(w) * h, std::numeric_limits<double>::infinity());
+}
 
 void to_rgba8(const Image& image, const float bg[4], uint8_t* out) {
   tbb::parallel_for(tbb::blocked_range<uint32_t>(0, image.height, 16), [&](const tbb::blocked_range<uint32_t>& rows) {

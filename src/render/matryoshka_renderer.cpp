@@ -11,6 +11,7 @@
 
 #include "render/renderers.h"
 
+#include "core/huge_pages.h"
 #include "core/resource_usage.h"
 #include "render/cube_hull.h"
 #include "render/pixel_batch.h"
@@ -65,6 +66,10 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   std::vector<CellVisit>& ready = workspace.ready;
   order.clear();
   ready.clear();
+  // At their full size at once: growing by doubling would touch (and fault in) twice the memory.
+  const size_t chunk_room = std::max<size_t>(1, workspace.chunk_visits) + 16384;  // a chunk plus one traversal batch
+  reserve_in_huge_pages(order, chunk_room);
+  reserve_in_huge_pages(ready, chunk_room);
   // Prefetching (madvise WILLNEED on the bricks of the next chunk while this one is drawn) pays
   // when the volume is not in memory; it costs a system call per brick when it is. The query that
   // filled the layers has just read those bricks, so it starts off and runs only after a frame
