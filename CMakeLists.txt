@@ -163,6 +163,7 @@ if(MATRYOSHKA_BUILD_TESTS)
   target_include_directories(matryoshka_tests PRIVATE tests)
   target_compile_definitions(matryoshka_tests PRIVATE
     MATRYOSHKA_SHARED_DATA="${CMAKE_SOURCE_DIR}/../shared/data"
+    MATRYOSHKA_TEST_DATA="${CMAKE_SOURCE_DIR}/tests/data"
     MATRYOSHKA_CLI="$<TARGET_FILE:matryoshka>")
   add_dependencies(matryoshka_tests matryoshka)
   include(GoogleTest)

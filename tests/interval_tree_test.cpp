@@ -22,11 +22,12 @@ namespace {
 
 using testing::ScratchDirectory;
 
-std::vector<uint64_t> collect_tree(const IntervalTree& tree, const Volume& volume, double q, QueryStats* stats = nullptr) {
+std::vector<uint64_t> collect_tree(const IntervalTree& tree, const Volume& volume, double q, QueryStats* stats = nullptr,
+                                   const QueryOptions& options = {}) {
   std::vector<uint64_t> out;
   const auto s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
     for (const auto& c : cells) out.push_back((uint64_t(c.z) << 42) | (uint64_t(c.y) << 21) | c.x);
-  });
+  }, options);
   if (stats) *stats = s;
   std::sort(out.begin(), out.end());
   return out;
@@ -76,6 +77,16 @@ std::vector<double> probe_values(const Volume& volume) {
   return qs;
 }
 
+std::vector<QueryOptions> other_query_options() {
+  QueryOptions two, all, walk, walk_two;
+  two.threads = 2;
+  all.threads = 0;
+  walk.walk_u8_orders = true;
+  walk_two.walk_u8_orders = true;
+  walk_two.threads = 2;
+  return {two, all, walk, walk_two};
+}
+
 void expect_all_variants_match(const std::string& volume_path, const ScratchDirectory& dir, uint64_t memory = 0) {
   Volume volume(volume_path);
   const CellRangeTable table(volume);
@@ -100,6 +111,12 @@ void expect_all_variants_match(const std::string& volume_path, const ScratchDire
       std::sort(expected.begin(), expected.end());
       const auto got = collect_tree(tree, volume, q);
       ASSERT_EQ(got, expected) << volume_path << " " << tree_variant_name(variant) << " metacell " << metacell << " q=" << q;
+      // The other ways to run the same query: on two threads (pieces small enough to be shared
+      // out even here), on all cores, walking u8 cell orders. Same set, each cell once.
+      for (const QueryOptions& o : other_query_options())
+        ASSERT_EQ(collect_tree(tree, volume, q, nullptr, o), expected)
+            << volume_path << " " << tree_variant_name(variant) << " q=" << q << " threads " << o.threads << " walk "
+            << o.walk_u8_orders;
     }
   }
 }
@@ -215,6 +232,45 @@ TEST(IntervalTree, OutOfCoreBuildIsByteIdenticalToInMemory) {
     std::ifstream fc(dir.path("c.tree"), std::ios::binary);
     const std::string sc((std::istreambuf_iterator<char>(fc)), {});
     EXPECT_TRUE(sa == sc);
+  }
+}
+
+// Trees written before the writer guaranteed brick-major, Morton-within-brick entry order
+// (fixtures written by that builder, raster order within bricks) open and answer exactly as the
+// brute-force scan and as trees built now, in every query mode.
+TEST(IntervalTree, TreesWrittenBeforeTheEntryOrderGuaranteeAnswerTheSame) {
+  const std::string data = MATRYOSHKA_TEST_DATA;
+  const Volume volume(data + "/old-order.vol");
+  const CellRangeTable table(volume);
+  ScratchDirectory dir;
+  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered}) {
+    const std::string name = tree_variant_name(variant);
+    const std::string old_path = data + "/old-order." + name + ".tree", new_path = dir.path(name + ".tree");
+    const IntervalTree old_tree(old_path);
+    TreeBuildOptions o;
+    o.variant = variant;
+    o.show_progress = false;
+    build_tree(volume, new_path, o);
+    const IntervalTree new_tree(new_path);
+    // Same shape, other order: the fixture really holds the earlier entry order.
+    EXPECT_EQ(old_tree.file_size(), new_tree.file_size()) << name;
+    std::ifstream a(old_path, std::ios::binary), b(new_path, std::ios::binary);
+    const std::string old_bytes((std::istreambuf_iterator<char>(a)), {}), new_bytes((std::istreambuf_iterator<char>(b)), {});
+    EXPECT_NE(old_bytes, new_bytes) << name;
+    old_tree.verify_all();
+    for (double q : probe_values(volume)) {
+      std::vector<uint64_t> expected;
+      table.scan(q, [&](std::span<const ActiveCell> cells) {
+        for (const auto& c : cells) expected.push_back((uint64_t(c.z) << 42) | (uint64_t(c.y) << 21) | c.x);
+      });
+      std::sort(expected.begin(), expected.end());
+      QueryStats old_stats, new_stats;
+      ASSERT_EQ(collect_tree(old_tree, volume, q, &old_stats), expected) << name << " q=" << q;
+      ASSERT_EQ(collect_tree(new_tree, volume, q, &new_stats), expected) << name << " q=" << q;
+      EXPECT_EQ(old_stats.cells_tested, new_stats.cells_tested) << name << " q=" << q;
+      for (const QueryOptions& options : other_query_options())
+        ASSERT_EQ(collect_tree(old_tree, volume, q, nullptr, options), expected) << name << " q=" << q;
+    }
   }
 }
 

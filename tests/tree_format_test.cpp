@@ -257,6 +257,64 @@ std::vector<Bucket> spec_buckets(const std::vector<uint32_t>& codes) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Entry order within runs of equal codes (formats/tree.md, "Entry order").
+
+// The Morton code of (i, j, k): bits interleaved ... k1 j1 i1 k0 j0 i0, i in the lowest bit.
+uint64_t morton3(uint64_t i, uint64_t j, uint64_t k) {
+  uint64_t m = 0;
+  for (int b = 0; b < 21; ++b)
+    m |= ((i >> b) & 1) << (3 * b) | ((j >> b) & 1) << (3 * b + 1) | ((k >> b) & 1) << (3 * b + 2);
+  return m;
+}
+
+// Counts adjacent entries of one run (same node, list and code; a low list's constant entries of
+// its centre code are a run of their own) that break the writer's order: brick index ascending,
+// then the Morton code (`morton`) or the z, y, x raster index (otherwise) of the record's
+// coordinates relative to its brick's first record. `edge`: cells per record edge.
+uint64_t entry_order_violations(const ParsedTree& t, const Voxels& vox, uint64_t edge, uint64_t brick_edge, bool morton) {
+  const uint64_t per = brick_edge / edge;  // records per brick edge
+  uint64_t bricks[3];
+  for (int a = 0; a < 3; ++a) bricks[a] = (vox.cells(a) + brick_edge - 1) / brick_edge;
+  auto interval = [&](uint64_t x, uint64_t y, uint64_t z) {
+    double mn = 1e300, mx = -1e300;
+    for (uint64_t k = 0; k < edge * edge * edge; ++k) {
+      const uint64_t cx = edge * x + k % edge, cy = edge * y + (k / edge) % edge, cz = edge * z + k / (edge * edge);
+      if (!vox.cell_exists(cx, cy, cz)) continue;
+      const auto [a, b] = vox.cell(cx, cy, cz);
+      mn = std::min(mn, a);
+      mx = std::max(mx, b);
+    }
+    return codes_of(t, mn, mx);
+  };
+  auto position = [&](uint64_t x, uint64_t y, uint64_t z) {
+    const uint64_t bx = x / per, by = y / per, bz = z / per;
+    const uint64_t brick = bx + bricks[0] * (by + bricks[1] * bz);
+    const uint64_t i = x - bx * per, j = y - by * per, k = z - bz * per;
+    return std::pair<uint64_t, uint64_t>{brick, morton ? morton3(i, j, k) : (k * per + j) * per + i};
+  };
+  uint64_t violations = 0;
+  for (uint32_t p = 1; p <= t.node_count; ++p) {
+    const Node& n = t.nodes[p - 1];
+    const uint32_t c = p - 1;
+    for (int list = 0; list < 2; ++list) {
+      uint64_t previous_run = ~0ull;
+      std::pair<uint64_t, uint64_t> previous_position;
+      for (uint64_t e = n.start; e < n.start + n.count; ++e) {
+        uint64_t x, y, z;
+        unpack(t, t.refs[list][e], x, y, z);
+        const auto [lo, hi] = interval(x, y, z);
+        const uint64_t run = list == 1 ? hi : lo == c ? (uint64_t(c) << 1) | (hi == c ? 0 : 1) : uint64_t(lo) << 1;
+        const auto here = position(x, y, z);
+        if (run == previous_run && !(previous_position < here)) ++violations;
+        previous_run = run;
+        previous_position = here;
+      }
+    }
+  }
+  return violations;
+}
+
+// ---------------------------------------------------------------------------------------------
 // The whole-file check.
 
 void check_tree_against_spec(const std::string& volume_path, const std::string& tree_path, uint32_t variant,
@@ -393,6 +451,9 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
     return std::pair<double, double>{mn, mx};
   };
 
+  // The writer's entry order within runs of equal codes: Morton within bricks, z-y-x for metacells.
+  EXPECT_EQ(entry_order_violations(t, vox, edge, volume.grid().edge, !compact), 0u);
+
   // Nodes, lists, buckets.
   uint64_t expected_start = 0, bucket_cursor = 0;
   for (uint32_t p = 1; p <= t.node_count; ++p) {
@@ -524,6 +585,25 @@ TEST(TreeFormat, EveryVariantOfASmallU8TreeParsesByHandAsSpecified) {
   const std::string vol = write_levels_u8(dir, "v.vol", 12, 10, 9, 40, 7);  // cells 11 x 9 x 8
   for (uint32_t variant : {1u, 2u, 3u, 4u})
     check_tree_against_spec(vol, build(vol, dir.path(std::to_string(variant) + ".tree"), TreeVariant(variant)), variant);
+}
+
+TEST(TreeFormat, EntriesOfEqualCodesAreBrickMajorMortonWithinABrick) {
+  ScratchDirectory dir;
+  // Few levels (long runs of equal codes), bricks of 8 and 16 cells (Morton and raster order differ
+  // within a brick), odd cell counts (partial bricks and groups).
+  for (uint32_t brick : {8u, 16u}) {
+    const std::string vol = write_levels_u8(dir, "v" + std::to_string(brick) + ".vol", 37, 30, 27, 4, 5, brick);
+    const Volume volume(vol);
+    const Voxels vox(volume);
+    for (uint32_t variant : {1u, 2u, 3u}) {
+      SCOPED_TRACE("brick " + std::to_string(brick) + " variant " + std::to_string(variant));
+      const ParsedTree t = parse_by_hand(build(vol, dir.path("t.tree"), TreeVariant(variant)));
+      const uint64_t edge = variant == 1 ? 1 : 2;
+      EXPECT_EQ(entry_order_violations(t, vox, edge, brick, true), 0u);
+      // The check can fail: these runs are not in raster order within the bricks.
+      EXPECT_GT(entry_order_violations(t, vox, edge, brick, false), 0u);
+    }
+  }
 }
 
 TEST(TreeFormat, BigRunsAndConstantRegionsMakeSingleCodeBucketsAndConstantRuns) {

@@ -130,8 +130,9 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
     struct Args {
       std::string tree, volume;
       std::vector<double> isovalues;
-      bool all = false, json = false;
+      bool all = false, json = false, walk_orders = false;
       uint32_t count = 256;
+      int threads = 0;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("tree", args->tree, "Tree file")->required();
@@ -140,6 +141,9 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
     sub->add_flag("--all", args->all, "Every integer value of a u8 volume, else --count evenly spaced values");
     sub->add_option("--count", args->count, "With --all on non-u8 volumes: how many values")->capture_default_str();
     sub->add_flag("--json", args->json, "Print JSON");
+    sub->add_option("--threads", args->threads, "Worker threads per query (0 = all cores)")->capture_default_str();
+    sub->add_flag("--walk-orders", args->walk_orders,
+                  "u8 ordered trees: walk each group's cell order (fewer cells read) instead of testing whole groups");
     commands.add(sub, [args] {
       IntervalTree tree(args->tree);
       const std::string volume_path = args->volume.empty() ? default_volume_for_tree(tree) : args->volume;
@@ -151,7 +155,11 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         isovalues.insert(isovalues.end(), all.begin(), all.end());
       }
       if (isovalues.empty()) throw Error("query needs --isovalue Q or --all", 2);
-      const QueryRun run = run_queries(tree, volume, isovalues);
+      QueryOptions options;
+      options.threads = args->threads;
+      options.walk_u8_orders = args->walk_orders;
+      ThreadLimit limit(args->threads);
+      const QueryRun run = run_queries(tree, volume, isovalues, options);
       if (args->json) {
         print_json(run.to_json(tree));
       } else {

@@ -20,7 +20,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
   nlohmann::json report = {{"benchmark", "trees"}, {"machine", machine_facts()}, {"repeats", options.repeats},
                            {"volumes", nlohmann::json::array()}};
   Table table({"volume", "cells", "structure", "bytes", "bytes/cell", "build s", "M cells/s", "queries", "total s",
-               "tested/active", "vs table scan"});
+               "tested/active", "vs table scan", "time / normal", "2 threads, 1 iso"});
   for (const std::string& input : options.volumes) {
     const std::string path = ensure_volume_file(input, options.scratch_directory);
     Volume volume(path);
@@ -57,7 +57,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
     table.add({std::filesystem::path(input).filename().string(), std::to_string(volume.cell_count()),
                "table scan (baseline)", std::to_string(table_bytes),
                format_number(double(table_bytes) / double(volume.cell_count())), format_number(table_build), "-",
-               std::to_string(isovalues.size()), format_number(table_total, 4), "1.000", "1.00x"});
+               std::to_string(isovalues.size()), format_number(table_total, 4), "1.000", "1.00x", "-", "-"});
     // Baseline 2: reading the volume itself, every cell's 8 corners, on a subset of isovalues.
     {
       ThreadLimit limit(options.threads);
@@ -71,10 +71,24 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
       vj["structures"].push_back({{"structure", "brute force: volume scan"}, {"bytes", 0}, {"queries_measured", subset.size()},
                                   {"measured_seconds", measured}, {"total_seconds_projected", projected}});
       table.add({"", "", "volume scan (baseline)", "0", "0", "-", "-", std::to_string(subset.size()) + " of " + std::to_string(isovalues.size()),
-                 format_number(projected, 4) + " (projected)", "8 reads/cell", format_number(table_total / projected, 3) + "x"});
+                 format_number(projected, 4) + " (projected)", "8 reads/cell", format_number(table_total / projected, 3) + "x", "-", "-"});
     }
-    // The paper's three trees, then the compact index (metacells of 8^3 cells) beyond it.
-    for (TreeVariant variant : {TreeVariant::normal, TreeVariant::grouped, TreeVariant::ordered, TreeVariant::compact}) {
+    // The paper's three trees, then the compact index (metacells of 8^3 cells) beyond it. The
+    // ordered tree is queried twice: as the reference reader does by default (u8 groups tested
+    // whole in SSE registers) and walking its cell orders (the paper's early stop).
+    struct Config {
+      TreeVariant variant;
+      bool walk;
+    };
+    const Config configs[] = {{TreeVariant::normal, false}, {TreeVariant::grouped, false}, {TreeVariant::ordered, false},
+                              {TreeVariant::ordered, true}, {TreeVariant::compact, false}};
+    double normal_total = 0;
+    std::vector<QueryStats> normal_queries;
+    TreeBuildReport last_build;
+    std::vector<double> last_build_times;
+    for (const Config& config : configs) {
+      const TreeVariant variant = config.variant;
+      if (config.walk && volume.type() != VoxelType::u8) continue;  // other types always walk
       const std::string tree_path =
           (std::filesystem::path(options.scratch_directory) / (std::filesystem::path(path).stem().string() + "." +
                                                                 tree_variant_name(variant) + ".tree")).string();
@@ -85,49 +99,105 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
       b.show_progress = false;
       std::vector<double> build_times;
       TreeBuildReport build;
-      for (int r = 0; r < std::max(1, std::min(options.repeats, 3)); ++r) {
-        build = build_tree(volume, tree_path, b);
-        build_times.push_back(build.seconds);
-      }
+      if (!config.walk)  // the walking run reuses the ordered tree just built
+        for (int r = 0; r < std::max(1, std::min(options.repeats, 3)); ++r) {
+          build = build_tree(volume, tree_path, b);
+          build_times.push_back(build.seconds);
+        }
+      if (config.walk) build = last_build, build_times = last_build_times;
+      last_build = build, last_build_times = build_times;
       IntervalTree tree(tree_path);
       tree.verify_all();  // checksums once, outside the timed runs
+      QueryOptions query_options;
+      query_options.walk_u8_orders = config.walk;
       std::vector<double> runs;
       uint64_t active = 0, tested = 0;
-      ThreadLimit limit(options.threads);
-      run_queries(tree, volume, isovalues);  // warm the page cache
-      for (int r = 0; r < options.repeats; ++r) {
-        const QueryRun run = run_queries(tree, volume, isovalues);
-        runs.push_back(run.total_seconds);
-        active = tested = 0;
-        for (const QueryStats& q : run.queries) {
-          active += q.active_cells;
-          tested += q.cells_tested;
+      std::vector<QueryStats> queries;
+      {
+        ThreadLimit limit(options.threads);
+        run_queries(tree, volume, isovalues, query_options);  // warm the page cache
+        for (int r = 0; r < options.repeats; ++r) {
+          const QueryRun run = run_queries(tree, volume, isovalues, query_options);
+          runs.push_back(run.total_seconds);
+          active = tested = 0;
+          for (const QueryStats& q : run.queries) {
+            active += q.active_cells;
+            tested += q.cells_tested;
+          }
+          queries = run.queries;
         }
       }
       const double total = median_of(runs), build_s = median_of(build_times);
+      if (variant == TreeVariant::normal) normal_total = total, normal_queries = queries;
       const double tested_ratio = active ? double(std::max(tested, active)) / double(active) : 0.0;
-      vj["structures"].push_back({{"structure", tree_variant_name(variant)}, {"tree", tree_variant_name(variant)},
+      // One isovalue on one thread and on two: the one with the fewest active cells among those
+      // with at least 100 K (the normal tree's counts), every cell delivered; same set checked.
+      nlohmann::json threads_json;
+      std::string speedup_text = "-";
+      {
+        size_t pick = SIZE_MAX;
+        for (size_t i = 0; i < normal_queries.size(); ++i)
+          if (normal_queries[i].active_cells >= 100000 &&
+              (pick == SIZE_MAX || normal_queries[i].active_cells < normal_queries[pick].active_cells))
+            pick = i;
+        if (pick != SIZE_MAX) {
+          const double q = isovalues[pick];
+          double seconds[2] = {0, 0};
+          uint64_t sums[2] = {0, 0}, counts[2] = {0, 0};
+          for (int t = 0; t < 2; ++t) {
+            ThreadLimit limit(t + 1);
+            QueryOptions o = query_options;
+            o.threads = t + 1;
+            std::vector<double> times;
+            for (int r = 0; r < 5 * options.repeats; ++r) {
+              uint64_t sum = 0;
+              const QueryStats s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
+                for (const ActiveCell& c : cells) sum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
+              }, o);
+              times.push_back(s.seconds);
+              sums[t] = sum, counts[t] = s.active_cells;
+            }
+            seconds[t] = median_of(times);
+          }
+          const bool same = sums[0] == sums[1] && counts[0] == counts[1];
+          if (!same)
+            std::fprintf(stderr, "bench: %s %s: 2 threads delivered other cells than 1 at q=%g\n", input.c_str(),
+                         tree_variant_name(variant), q);
+          threads_json = {{"isovalue", q}, {"active_cells", counts[0]}, {"seconds_1_thread", seconds[0]},
+                          {"seconds_2_threads", seconds[1]}, {"speedup_2_threads", seconds[0] / seconds[1]},
+                          {"same_cells", same}};
+          speedup_text = format_number(seconds[0] / seconds[1], 2) + "x";
+        }
+      }
+      const std::string name = std::string(tree_variant_name(variant)) + (config.walk ? " (orders walked)" : "");
+      vj["structures"].push_back({{"structure", name}, {"tree", tree_variant_name(variant)},
+                                  {"walk_u8_orders", config.walk},
                                   {"bytes", build.tree_bytes},
                                   {"bytes_per_cell", double(build.tree_bytes) / double(volume.cell_count())},
                                   {"build_seconds", build_s}, {"build_cells_per_second", double(volume.cell_count()) / build_s},
                                   {"build_peak_resident_bytes", build.peak_resident_bytes},
                                   {"queries", isovalues.size()}, {"total_seconds", total}, {"active_cells", active},
                                   {"cells_tested", tested}, {"tested_per_active", tested_ratio},
-                                  {"speedup_vs_table_scan", table_total / total}, {"runs", runs}});
+                                  {"time_vs_normal_tree", normal_total > 0 ? total / normal_total : 0.0},
+                                  {"speedup_vs_table_scan", table_total / total}, {"runs", runs},
+                                  {"single_isovalue_threads", threads_json}});
       if (active != table_active)
         std::fprintf(stderr, "bench: %s %s delivered %llu cells, the table scan %llu\n", input.c_str(),
-                     tree_variant_name(variant), (unsigned long long)active, (unsigned long long)table_active);
-      table.add({"", "", tree_variant_name(variant), std::to_string(build.tree_bytes),
+                     name.c_str(), (unsigned long long)active, (unsigned long long)table_active);
+      table.add({"", "", name, std::to_string(build.tree_bytes),
                  format_number(double(build.tree_bytes) / double(volume.cell_count())), format_number(build_s),
                  format_number(double(volume.cell_count()) / build_s / 1e6, 1), std::to_string(isovalues.size()),
-                 format_number(total, 4), format_number(tested_ratio), format_number(table_total / total, 2) + "x"});
+                 format_number(total, 4), format_number(tested_ratio), format_number(table_total / total, 2) + "x",
+                 normal_total > 0 ? format_number(total / normal_total, 2) + "x" : "-", speedup_text});
     }
     vj["checksum"] = checksum_sink;
     report["volumes"].push_back(vj);
   }
   std::printf("%s", table.str().c_str());
   std::printf("(queries single-threaded, every active cell delivered to the caller; medians of %d runs; "
-              "\"tested/active\" counts cells whose corners were read per active cell delivered)\n",
+              "\"tested/active\" counts cells whose corners were read per active cell delivered; \"time / normal\": total s over "
+              "the normal tree's; \"2 threads, 1 iso\": one query's speed-up on 2 threads, for the isovalue with the fewest "
+              "active cells among those with >= 100 K)\n",
               options.repeats);
   return report;
 }

@@ -143,8 +143,10 @@ void RenderSession::prepare_level(uint32_t level) {
     layers_ = std::make_unique<MatryoshkaLayers>(volume.cell_dims());
     const double start = now_seconds();
     for (uint32_t s = 0; s < scene_.surfaces.size(); ++s) {
+      QueryOptions parallel;
+      parallel.threads = 0;  // as many as the caller's ThreadLimit (render --threads) allows
       const QueryStats q = tree->query(volume, scene_.surfaces[s].isovalue,
-                                        [&](std::span<const ActiveCell> cells) { layers_->insert(cells, s); });
+                                        [&](std::span<const ActiveCell> cells) { layers_->insert(cells, s); }, parallel);
       active_cells_[s] = q.active_cells;
     }
     query_seconds_ = now_seconds() - start;

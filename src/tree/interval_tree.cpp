@@ -10,11 +10,17 @@
 #include <cstring>
 #include <fstream>
 #include <limits>
+#include <mutex>
 #include <vector>
+
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include "core/byte_order.h"
 #include "core/checksum.h"
 #include "core/error.h"
+#include "core/memory_cap.h"
 #include "tree/cell_range.h"
 #include "tree/tree_shape.h"
 #include "volume/brick_accessor.h"
@@ -183,8 +189,9 @@ struct IsoTest {
 // One query's state: the tree, the volume, the isovalue, the output batch.
 class TreeQuery {
  public:
-  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink)
-      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink) {
+  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink,
+            const QueryOptions& options)
+      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink), walk_u8_orders_(options.walk_u8_orders) {
     const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant, header_.metacell_edge);
     bits_ = g.bits;
     record_edge_ = g.record_edge;
@@ -205,6 +212,20 @@ class TreeQuery {
 
   template <typename T>
   QueryStats run();
+
+  // list 0 = low (case A), 1 = high (case B), 2 = whole node (case C, through the low list),
+  // 3 = constant groups (all cells active, untested).
+  struct WorkRange {
+    int list;
+    uint64_t begin, end;
+    bool test;
+  };
+  void plan();
+  const std::vector<WorkRange>& work() const { return work_; }
+  template <typename T>
+  void execute(const WorkRange& w);
+  void finish() { flush(); }
+  const QueryStats& stats() const { return stats_; }
 
  private:
   static constexpr size_t kBatch = 4096;
@@ -238,6 +259,8 @@ class TreeQuery {
   template <typename T>
   void entries(int list, uint64_t begin, uint64_t end, bool test);
   template <typename T>
+  void group_entries(int list, uint64_t begin, uint64_t end);
+  template <typename T>
   void constant_groups(uint64_t begin, uint64_t end);
   template <typename T>
   void metacell_entries(int array, uint64_t begin, uint64_t end);
@@ -247,6 +270,7 @@ class TreeQuery {
   BrickAccessor accessor_;
   double q_;
   const ActiveCellSink& sink_;
+  bool walk_u8_orders_ = false;
   std::array<uint8_t, 3> bits_;
   uint32_t record_edge_ = 1;  // cells per record edge
   uint64_t ref_mask_;
@@ -254,9 +278,14 @@ class TreeQuery {
   uint32_t edge_;
   const uint8_t* refs_[2];
   const uint8_t* orders_[2];
+  void add_work(int list, uint64_t begin, uint64_t end, bool test) {
+    if (begin < end) work_.push_back({list, begin, end, test});
+  }
+
   std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch);
   size_t batch_size_ = 0;
   QueryStats stats_;
+  std::vector<WorkRange> work_;
 };
 
 template <typename T>
@@ -266,7 +295,6 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   tree_.ensure_verified(kSectionLowRefs + array, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
   stats_.entries += end - begin;
   const IsoTest<T> iso(q_);
-  const BrickGrid& grid = accessor_.volume().grid();
   if (header_.variant == TreeVariant::normal) {
     for (uint64_t i = begin; i < end; ++i) {
       uint64_t x, y, z;
@@ -287,63 +315,137 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
     metacell_entries<T>(array, begin, end);
     return;
   }
+  group_entries<T>(list, begin, end);
+}
+
+// Asking the kernel for bricks ahead costs a system call per brick change: worth it only when
+// the volume may have to come from the disk (larger than half the memory available at start).
+inline bool volume_may_not_fit_in_memory(const Volume& volume) {
+  static const uint64_t available = available_memory_bytes();
+  return volume.file_size() > available / 2;
+}
+
+// Two cells of a u8 group against q at once: their 8 corners each (four 2-byte rows) fill the
+// two halves of one SSE register. Bits 0/1 of the result say min <= low / max >= high for the
+// first cell, bits 2/3 the same for the second.
+inline uint64_t cell_corners_u8(const uint8_t* p, uint64_t row, uint64_t slice) {
+  uint16_t a, b, c, d;
+  std::memcpy(&a, p, 2);
+  std::memcpy(&b, p + row, 2);
+  std::memcpy(&c, p + slice, 2);
+  std::memcpy(&d, p + slice + row, 2);
+  return uint64_t(a) | uint64_t(b) << 16 | uint64_t(c) << 32 | uint64_t(d) << 48;
+}
+inline uint32_t two_cell_test_u8(uint64_t first, uint64_t second, __m128i q_low, __m128i q_high) {
+  const __m128i v = _mm_set_epi64x(int64_t(second), int64_t(first)), zero = _mm_setzero_si128();
+  const uint32_t le = uint32_t(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_subs_epu8(v, q_low), zero)));
+  const uint32_t ge = uint32_t(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_subs_epu8(q_high, v), zero)));
+  return ((le & 0xFF) ? 1u : 0u) | ((ge & 0xFF) ? 2u : 0u) | ((le >> 8) ? 4u : 0u) | ((ge >> 8) ? 8u : 0u);
+}
+
+// Groups of 2x2x2 cells. Entries are sorted by value, so consecutive ones are rarely neighbours
+// in space and each group's 3x3x3 voxels are a likely cache miss: the voxels of the group
+// kAhead entries on are requested (software prefetch) while this one is tested, keeping many
+// misses in flight. The writer stores entries of equal codes brick by brick, in Morton order
+// within a brick (formats/tree.md, "Entry order"), so consecutive entries mostly share a brick,
+// whose view is kept across entries and looked up again only when the brick changes.
+// `ordered` trees walk each group's cells in the list's order and stop at the first cell that
+// starts above q (low list) or ends below it (high list): the rest are inactive, unread.
+template <typename T>
+void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
+  const int array = list == 1 ? 1 : 0;
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
   if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
-  // Entries are sorted by value, not position, so each group is a likely cache miss: ask for the
-  // voxels of a group a few entries ahead while this one is tested.
+  const IsoTest<T> iso(q_);
+  if (iso.never) return;
+  const BrickGrid& grid = accessor_.volume().grid();
+  const Volume& volume = accessor_.volume();
+  // A volume larger than RAM is read here at random: the bricks of entries ahead are also
+  // requested from the kernel when their brick changes (as the compact tree does).
+  const bool advise = volume_may_not_fit_in_memory(volume);
   constexpr uint64_t kAhead = 12;
   const uint64_t vs = sizeof(T);
-  auto prefetch = [&](uint64_t k) {
+  BrickView current;  // a copy: prefetching may replace the accessor's slot
+  uint64_t current_index = ~0ull, last_advised = ~0ull;
+  uint64_t row = 0, slice = 0;
+  auto locate = [&](uint64_t i, uint64_t& x, uint64_t& y, uint64_t& z) {
     uint64_t gx, gy, gz;
-    unpack(ref(array, k), gx, gy, gz);
-    const uint64_t px = 2 * gx, py = 2 * gy, pz = 2 * gz;
-    if (px >= cells_[0] || py >= cells_[1] || pz >= cells_[2]) return;
-    // Through the accessor: the brick is needed a few entries from now anyway, and its view
-    // (address, extent) is then one slot lookup away.
-    const BrickView& pb = accessor_.get(grid.brick_of(0, px), grid.brick_of(1, py), grid.brick_of(2, pz));
-    const uint64_t row = pb.extent[0], slice = uint64_t(pb.extent[0]) * pb.extent[1];
-    const uint8_t* p = pb.data + ((pz - pb.origin[2]) * slice + (py - pb.origin[1]) * row + (px - pb.origin[0])) * vs;
+    unpack(ref(array, i), gx, gy, gz);
+    x = 2 * gx, y = 2 * gy, z = 2 * gz;
+    return grid.index(grid.brick_of(0, x), grid.brick_of(1, y), grid.brick_of(2, z));
+  };
+  auto prefetch = [&](uint64_t k) {
+    uint64_t x, y, z;
+    const uint64_t brick = locate(k, x, y, z);
+    if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2]) return;  // reported when visited
+    const BrickView& b = brick == current_index ? current : accessor_.get(brick);
+    if (advise && brick != last_advised && brick != current_index) volume.prefetch_brick(brick), last_advised = brick;
+    const uint64_t r = b.extent[0], sl = r * b.extent[1];
+    const uint8_t* p = b.data + ((z - b.origin[2]) * sl + (y - b.origin[1]) * r + (x - b.origin[0])) * vs;
     for (int k2 = 0; k2 < 3; ++k2) {
-      __builtin_prefetch(p + k2 * slice * vs);
-      __builtin_prefetch(p + (k2 * slice + 2 * row) * vs);
+      __builtin_prefetch(p + k2 * sl * vs);
+      __builtin_prefetch(p + (k2 * sl + 2 * r) * vs);
     }
   };
+  [[maybe_unused]] const __m128i q_low = _mm_set1_epi8(char(uint8_t(iso.low))), q_high = _mm_set1_epi8(char(uint8_t(iso.high)));
+  uint64_t tested = 0;
   for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
     if (i + kAhead < end) prefetch(i + kAhead);
-    uint64_t gx, gy, gz;
-    unpack(ref(array, i), gx, gy, gz);
-    const uint64_t x = 2 * gx, y = 2 * gy, z = 2 * gz;
+    uint64_t x, y, z;
+    const uint64_t brick = locate(i, x, y, z);
     if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
       fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
-    const BrickView& b = accessor_.get(grid.brick_of(0, x), grid.brick_of(1, y), grid.brick_of(2, z));
-    const BrickCells<T> cells(b);
-    const uint64_t lx = x - b.origin[0], ly = y - b.origin[1], lz = z - b.origin[2];
+    if (brick != current_index) {
+      current = accessor_.get(brick);
+      current_index = brick;
+      row = current.extent[0];
+      slice = row * current.extent[1];
+    }
+    const uint64_t lx = x - current.origin[0], ly = y - current.origin[1], lz = z - current.origin[2];
     const bool has[3] = {x + 1 < cells_[0], y + 1 < cells_[1], z + 1 < cells_[2]};
     if constexpr (std::is_same_v<T, uint8_t>) {
-      // Whole u8 groups: all eight cells at once in SSE registers, cheaper than walking the
-      // order bytes cell by cell, so both grouped and ordered trees take this path.
+      const uint8_t* p = current.data + lz * slice + ly * row + lx;
+      if (ordered && walk_u8_orders_) {
+        // The list's order, cell by cell; the absent cells of a partial group come last.
+        const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
+        // Cells are read two at a time (one SSE compare for both).
+        uint32_t packed = order(array, i);
+        const uint32_t stop_bit = list == 0 ? 1u : 2u;
+        for (int k = 0; k < valid; k += 2, packed >>= 6) {
+          const uint32_t c0 = packed & 7, c1 = (packed >> 3) & 7;
+          const bool pair = k + 1 < valid;
+          const uint64_t o0 = (c0 >> 2) * slice + ((c0 >> 1) & 1) * row + (c0 & 1);
+          const uint64_t o1 = (c1 >> 2) * slice + ((c1 >> 1) & 1) * row + (c1 & 1);
+          const uint64_t v0 = cell_corners_u8(p + o0, row, slice);
+          const uint32_t t = two_cell_test_u8(v0, pair ? cell_corners_u8(p + o1, row, slice) : v0, q_low, q_high);
+          tested += pair ? 2 : 1;
+          if (!(t & stop_bit)) break;  // the rest start higher (low list) or end lower (high list)
+          if ((t & 3u) == 3u) emit(uint32_t(x + (c0 & 1)), uint32_t(y + ((c0 >> 1) & 1)), uint32_t(z + (c0 >> 2)));
+          if (!pair || !(t & (stop_bit << 2))) break;
+          if ((t >> 2) == 3u) emit(uint32_t(x + (c1 & 1)), uint32_t(y + ((c1 >> 1) & 1)), uint32_t(z + (c1 >> 2)));
+        }
+        continue;
+      }
       if (has[0] && has[1] && has[2]) {
-        stats_.cells_tested += 8;
-        if (iso.never) continue;
-        const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
-        for (uint32_t m = full_group_active_mask_u8(b.data + lz * slice + ly * row + lx, row, slice, lx + 3 < row, iso.low,
-                                                    iso.high);
-             m; m &= m - 1) {
+        // All eight cells at once in SSE registers.
+        tested += 8;
+        for (uint32_t m = full_group_active_mask_u8(p, row, slice, lx + 3 < row, iso.low, iso.high); m; m &= m - 1) {
           const uint32_t c = uint32_t(__builtin_ctz(m));
           emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
         }
         continue;
       }
     }
-    const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
+    const BrickCells<T> cells(current);
     if (ordered) {
+      const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
       uint32_t packed = order(array, i);
       for (int k = 0; k < valid; ++k, packed >>= 3) {
         const uint32_t c = packed & 7;
         const uint32_t dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
         const CellRange<T> r = cells.cell(lx + dx, ly + dy, lz + dz);
-        ++stats_.cells_tested;
+        ++tested;
         if (list == 0) {
           if (iso.min_above(r.min)) break;  // the rest start higher still
           if (!iso.max_below(r.max)) emit(uint32_t(x + dx), uint32_t(y + dy), uint32_t(z + dz));
@@ -354,15 +456,16 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
       }
     } else {
       GroupCells<T> g;
-      read_group<T>(b, lx, ly, lz, has[0], has[1], has[2], g);
+      read_group<T>(current, lx, ly, lz, has[0], has[1], has[2], g);
       for (uint32_t c = 0; c < 8; ++c) {
         if (!(g.valid & (1u << c))) continue;
-        ++stats_.cells_tested;
+        ++tested;
         if (iso.active(g.cells[c].min, g.cells[c].max))
           emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
       }
     }
   }
+  stats_.cells_tested += tested;
 }
 
 // Every cell of each metacell is tested: cell ranges come from the metacell's voxels reduced
@@ -457,16 +560,11 @@ void TreeQuery::constant_groups(uint64_t begin, uint64_t end) {
   }
 }
 
-template <typename T>
-QueryStats TreeQuery::run() {
-  const auto start = std::chrono::steady_clock::now();
-  stats_.isovalue = q_;
+// The descent: which ranges of which list to read, and whether their entries need testing.
+void TreeQuery::plan() {
   const ValueCodes& codes = tree_.codes_;
   const double lowest = codes.value(0), highest = codes.value(codes.count() - 1);
-  if (!(q_ >= lowest && q_ <= highest) || header_.record_count == 0 || !std::isfinite(q_)) {
-    stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    return stats_;
-  }
+  if (!(q_ >= lowest && q_ <= highest) || header_.record_count == 0 || !std::isfinite(q_)) return;
   const bool exact = codes.exact();
   const uint32_t k_low = codes.lower(q_), k_high = codes.upper(q_);
   const bool groups = header_.variant != TreeVariant::normal;
@@ -491,10 +589,10 @@ QueryStats TreeQuery::run() {
           }
           if (!exact && c == k_high) test_from = 0;  // upper codes equal to k_high cannot decide
           if (groups) {
-            entries<T>(0, n.start, n.start + prefix, true);
+            add_work(0, n.start, n.start + prefix, true);
           } else {
-            entries<T>(0, n.start, n.start + test_from, false);
-            entries<T>(0, n.start + test_from, n.start + prefix, true);
+            add_work(0, n.start, n.start + test_from, false);
+            add_work(0, n.start + test_from, n.start + prefix, true);
           }
         } else if (k_high > c) {
           uint64_t prefix = 0, test_from = 0;
@@ -507,24 +605,24 @@ QueryStats TreeQuery::run() {
           }
           if (!exact && c == k_low) test_from = 0;
           if (groups) {
-            entries<T>(1, n.start, n.start + prefix, true);
+            add_work(1, n.start, n.start + prefix, true);
           } else {
-            entries<T>(1, n.start, n.start + test_from, false);
-            entries<T>(1, n.start + test_from, n.start + prefix, true);
+            add_work(1, n.start, n.start + test_from, false);
+            add_work(1, n.start + test_from, n.start + prefix, true);
           }
         } else {
           // q is on this node's centre: every entry spans it.
           if (groups) {
             const uint64_t cb = n.start + n.constant_begin, ce = cb + n.constant_count;
             if (exact) {
-              entries<T>(2, n.start, cb, true);
-              constant_groups<T>(cb, ce);
+              add_work(2, n.start, cb, true);
+              add_work(3, cb, ce, false);
             } else {
-              entries<T>(2, n.start, ce, true);
+              add_work(2, n.start, ce, true);
             }
-            entries<T>(2, ce, n.start + n.count, true);
+            add_work(2, ce, n.start + n.count, true);
           } else {
-            entries<T>(0, n.start, n.start + n.count, !exact);
+            add_work(0, n.start, n.start + n.count, !exact);
           }
         }
       }
@@ -536,12 +634,27 @@ QueryStats TreeQuery::run() {
       p -= 1u << (level - 1);
     }
   }
+}
+
+template <typename T>
+void TreeQuery::execute(const WorkRange& w) {
+  if (w.list == 3) constant_groups<T>(w.begin, w.end);
+  else entries<T>(w.list, w.begin, w.end, w.test);
+}
+
+template <typename T>
+QueryStats TreeQuery::run() {
+  const auto start = std::chrono::steady_clock::now();
+  stats_.isovalue = q_;
+  plan();
+  for (const WorkRange& w : work_) execute<T>(w);
   flush();
   stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return stats_;
 }
 
-QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink) const {
+QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink,
+                                const QueryOptions& options) const {
   check_volume(volume);
   // A range-limited tree lacks cells active only outside its range: refuse rather than answer short.
   if ((header_.flags & kTreeFlagRangeLimited) && !(isovalue >= header_.range_low && isovalue <= header_.range_high)) {
@@ -550,8 +663,54 @@ QueryStats IntervalTree::query(const Volume& volume, double isovalue, const Acti
                   isovalue, header_.range_low, header_.range_high);
     throw Error(path() + text, 2);
   }
-  TreeQuery query(*this, volume, isovalue, sink);
-  return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
+  if (options.threads == 1) {
+    TreeQuery query(*this, volume, isovalue, sink, options);
+    return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
+  }
+  // Several threads: the descent is planned once, its ranges cut into pieces of a few thousand
+  // records, and the pieces shared out; each thread has its own query state (brick views,
+  // output batch) and hands full batches to the sink under a lock.
+  const auto start = std::chrono::steady_clock::now();
+  TreeQuery planner(*this, volume, isovalue, sink, options);
+  planner.plan();
+  const uint64_t piece = header_.variant == TreeVariant::normal ? 32768 : header_.variant == TreeVariant::compact ? 64 : 4096;
+  std::vector<TreeQuery::WorkRange> pieces;
+  for (const TreeQuery::WorkRange& w : planner.work())
+    for (uint64_t b = w.begin; b < w.end; b += piece) pieces.push_back({w.list, b, std::min(w.end, b + piece), w.test});
+  std::mutex sink_mutex;
+  const ActiveCellSink locked = [&](std::span<const ActiveCell> cells) {
+    std::lock_guard<std::mutex> lock(sink_mutex);
+    sink(cells);
+  };
+  tbb::enumerable_thread_specific<std::unique_ptr<TreeQuery>> locals(
+      [&] { return std::make_unique<TreeQuery>(*this, volume, isovalue, locked, options); });
+  auto work = [&] {
+    tbb::parallel_for(
+        tbb::blocked_range<size_t>(0, pieces.size(), 1),
+        [&](const tbb::blocked_range<size_t>& r) {
+          TreeQuery& q = *locals.local();
+          dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
+            for (size_t i = r.begin(); i < r.end(); ++i) q.execute<decltype(tag)>(pieces[i]);
+          });
+        },
+        tbb::simple_partitioner());
+  };
+  if (options.threads > 1) {
+    tbb::task_arena arena(options.threads);
+    arena.execute(work);
+  } else {
+    work();
+  }
+  QueryStats stats = planner.stats();
+  stats.isovalue = isovalue;
+  for (auto& q : locals) {
+    q->finish();
+    stats.active_cells += q->stats().active_cells;
+    stats.cells_tested += q->stats().cells_tested;
+    stats.entries += q->stats().entries;
+  }
+  stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return stats;
 }
 
 }  // namespace matryoshka

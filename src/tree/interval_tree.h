@@ -27,6 +27,17 @@ struct QueryStats {
   nlohmann::json to_json() const;
 };
 
+struct QueryOptions {
+  // 1: this thread only. 0: as many threads as TBB may use here (honouring a ThreadLimit).
+  // N > 1: at most N. With several threads the sink is still called by one thread at a time,
+  // but its batches arrive in no fixed order; the set of cells is the same.
+  int threads = 1;
+  // u8 ordered trees: walk each group's order bytes cell by cell, stopping early (fewer cells
+  // read), instead of testing the whole group's 8 cells in SSE registers (less time here; see
+  // `matryoshka bench trees`). Other voxel types always walk the orders.
+  bool walk_u8_orders = false;
+};
+
 class IntervalTree {
  public:
   explicit IntervalTree(const std::string& path);
@@ -42,7 +53,8 @@ class IntervalTree {
   // Throws an Error unless `volume` is the volume this tree was built from.
   void check_volume(const Volume& volume) const;
   // Streams every active cell for `isovalue` (closed convention: min <= q <= max) to `sink`, each once.
-  QueryStats query(const Volume& volume, double isovalue, const ActiveCellSink& sink) const;
+  QueryStats query(const Volume& volume, double isovalue, const ActiveCellSink& sink,
+                   const QueryOptions& options = {}) const;
   // Verifies every chunk checksum now (reads the whole file).
   void verify_all() const;
 

@@ -41,14 +41,15 @@ nlohmann::json QueryRun::to_json(const IntervalTree& tree) const {
           {"total_seconds", total_seconds}};
 }
 
-QueryRun run_queries(const IntervalTree& tree, const Volume& volume, const std::vector<double>& isovalues) {
+QueryRun run_queries(const IntervalTree& tree, const Volume& volume, const std::vector<double>& isovalues,
+                     const QueryOptions& options) {
   QueryRun run;
   uint64_t checksum = 0;
   const ActiveCellSink sink = [&](std::span<const ActiveCell> cells) {
     for (const ActiveCell& c : cells) checksum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
   };
   const double start = now_seconds();
-  for (double q : isovalues) run.queries.push_back(tree.query(volume, q, sink));
+  for (double q : isovalues) run.queries.push_back(tree.query(volume, q, sink, options));
   run.total_seconds = now_seconds() - start;
   run.checksum = checksum;
   return run;

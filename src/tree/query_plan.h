@@ -25,6 +25,7 @@ struct QueryRun {
   nlohmann::json to_json(const IntervalTree& tree) const;
 };
 
-QueryRun run_queries(const IntervalTree& tree, const Volume& volume, const std::vector<double>& isovalues);
+QueryRun run_queries(const IntervalTree& tree, const Volume& volume, const std::vector<double>& isovalues,
+                     const QueryOptions& options = {});
 
 }  // namespace matryoshka

@@ -4,7 +4,7 @@
 // node, how many entries fall on each code of its low list and its high list ("cursors"); prefix
 // sums give each cursor its first output position, so every entry's final place is known before
 // anything is written. Scatter passes then regenerate the records in the same deterministic
-// order (bricks in file order, cells in z, y, x order) and keep those landing in the current
+// order (bricks in file order, records in Morton order within a brick) and keep those landing in the current
 // window of positions; a window is as large as the memory budget allows, so an in-memory build
 // is the one-window case of the same code.
 #include "tree/tree_build.h"
@@ -15,6 +15,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -179,7 +180,34 @@ void metacell_records(const RecordContext& ctx, const BrickView& view, const uin
       }
 }
 
-// All records whose cells (or groups) the brick owns, in z, y, x order.
+// Visits (i, j, k) for 0 <= i < n[0], j < n[1], k < n[2] in Morton order (x in the lowest bit of
+// each triple): octants of a power-of-two cube in child order dx + 2 dy + 4 dz, empty ones pruned.
+// Records are generated in this order within a brick, so the entries of equal codes that a query
+// reads one after the other are spatial neighbours (formats/tree.md, "Entry order").
+template <typename F>
+void morton_visit(uint64_t x0, uint64_t y0, uint64_t z0, uint64_t side, const uint64_t n[3], F& f) {
+  if (x0 >= n[0] || y0 >= n[1] || z0 >= n[2]) return;
+  if (side == 2) {
+    for (uint32_t c = 0; c < 8; ++c) {
+      const uint64_t x = x0 + (c & 1), y = y0 + ((c >> 1) & 1), z = z0 + (c >> 2);
+      if (x < n[0] && y < n[1] && z < n[2]) f(x, y, z);
+    }
+    return;
+  }
+  if (side == 1) {
+    f(x0, y0, z0);
+    return;
+  }
+  const uint64_t h = side / 2;
+  for (uint32_t c = 0; c < 8; ++c) morton_visit(x0 + (c & 1) * h, y0 + ((c >> 1) & 1) * h, z0 + (c >> 2) * h, h, n, f);
+}
+template <typename F>
+void for_each_in_morton_order(const uint64_t n[3], F&& f) {
+  morton_visit(0, 0, 0, std::bit_ceil(std::max({n[0], n[1], n[2], uint64_t(1)})), n, f);
+}
+
+// All records whose cells (or groups) the brick owns, in Morton order of their coordinates
+// relative to the brick's first record.
 template <typename T>
 void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<Record>& out) {
   out.clear();
@@ -198,15 +226,15 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
     return !ctx.range_limited || (double(mx) >= ctx.range_low && double(mn) <= ctx.range_high);
   };
   if (ctx.variant == TreeVariant::normal) {
-    out.reserve((end[0] - begin[0]) * (end[1] - begin[1]) * (end[2] - begin[2]));
-    for (uint64_t z = begin[2]; z < end[2]; ++z)
-      for (uint64_t y = begin[1]; y < end[1]; ++y)
-        for (uint64_t x = begin[0]; x < end[0]; ++x) {
-          const CellRange<T> r = cells.cell(x - begin[0], y - begin[1], z - begin[2]);
-          if (!keep(r.min, r.max)) continue;
-          check_in_code_range(ctx, r.min, r.max);
-          out.push_back({low_code(*ctx.codes, r.min), high_code(*ctx.codes, r.max), ctx.geometry.pack(x, y, z), 0, 0});
-        }
+    const uint64_t n[3] = {end[0] - begin[0], end[1] - begin[1], end[2] - begin[2]};
+    out.reserve(n[0] * n[1] * n[2]);
+    for_each_in_morton_order(n, [&](uint64_t lx, uint64_t ly, uint64_t lz) {
+      const CellRange<T> r = cells.cell(lx, ly, lz);
+      if (!keep(r.min, r.max)) return;
+      check_in_code_range(ctx, r.min, r.max);
+      out.push_back({low_code(*ctx.codes, r.min), high_code(*ctx.codes, r.max),
+                     ctx.geometry.pack(begin[0] + lx, begin[1] + ly, begin[2] + lz), 0, 0});
+    });
     return;
   }
   if (ctx.variant == TreeVariant::compact) {
@@ -214,9 +242,11 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
     return;
   }
   const bool ordered = ctx.variant == TreeVariant::ordered && ctx.with_orders;
-  for (uint64_t z = begin[2]; z < end[2]; z += 2)
-    for (uint64_t y = begin[1]; y < end[1]; y += 2)
-      for (uint64_t x = begin[0]; x < end[0]; x += 2) {
+  // Bricks own an even number of cells per axis but the last, so groups never straddle bricks.
+  const uint64_t groups[3] = {(end[0] - begin[0] + 1) / 2, (end[1] - begin[1] + 1) / 2, (end[2] - begin[2] + 1) / 2};
+  out.reserve(groups[0] * groups[1] * groups[2]);
+  for_each_in_morton_order(groups, [&](uint64_t i, uint64_t j, uint64_t k) {
+        const uint64_t x = begin[0] + 2 * i, y = begin[1] + 2 * j, z = begin[2] + 2 * k;
         GroupCells<T> g;
         read_group<T>(view, x - begin[0], y - begin[1], z - begin[2], x + 1 < ctx.cells[0], y + 1 < ctx.cells[1],
                       z + 1 < ctx.cells[2], g);
@@ -229,7 +259,7 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
             mx = std::max(mx, g.cells[k].max);
             index[n++] = uint8_t(k);
           }
-        if (!keep(mn, mx)) continue;
+        if (!keep(mn, mx)) return;
         check_in_code_range(ctx, mn, mx);
         Record r{low_code(*ctx.codes, mn), high_code(*ctx.codes, mx), ctx.geometry.pack(x / 2, y / 2, z / 2), 0, 0};
         if (ordered) {
@@ -245,7 +275,7 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
           r.order_high = pack_order(by_max);
         }
         out.push_back(r);
-      }
+  });
 }
 
 void records_for_brick(const RecordContext& ctx, uint64_t brick, std::vector<Record>& out) {
