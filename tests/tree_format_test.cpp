@@ -212,6 +212,20 @@ struct Voxels {
   bool cell_exists(uint64_t x, uint64_t y, uint64_t z) const { return x < cells(0) && y < cells(1) && z < cells(2); }
 };
 
+// The value interval of the record (x, y, z) with `edge` cells per record edge, over its cells
+// that exist (groups and metacells at the far faces are partial).
+std::pair<double, double> record_interval(const Voxels& vox, uint64_t edge, uint64_t x, uint64_t y, uint64_t z) {
+  double mn = 1e300, mx = -1e300;
+  for (uint64_t k = 0; k < edge * edge * edge; ++k) {
+    const uint64_t cx = edge * x + k % edge, cy = edge * y + (k / edge) % edge, cz = edge * z + k / (edge * edge);
+    if (!vox.cell_exists(cx, cy, cz)) continue;
+    const auto [a, b] = vox.cell(cx, cy, cz);
+    mn = std::min(mn, a);
+    mx = std::max(mx, b);
+  }
+  return {mn, mx};
+}
+
 // The lower and upper codes of a value interval, by the spec.
 std::pair<uint32_t, uint32_t> codes_of(const ParsedTree& t, double mn, double mx) {
   if (t.code_mode == 0) return {uint32_t(int64_t(mn) - t.code_offset), uint32_t(int64_t(mx) - t.code_offset)};
@@ -276,14 +290,7 @@ uint64_t entry_order_violations(const ParsedTree& t, const Voxels& vox, uint64_t
   uint64_t bricks[3];
   for (int a = 0; a < 3; ++a) bricks[a] = (vox.cells(a) + brick_edge - 1) / brick_edge;
   auto interval = [&](uint64_t x, uint64_t y, uint64_t z) {
-    double mn = 1e300, mx = -1e300;
-    for (uint64_t k = 0; k < edge * edge * edge; ++k) {
-      const uint64_t cx = edge * x + k % edge, cy = edge * y + (k / edge) % edge, cz = edge * z + k / (edge * edge);
-      if (!vox.cell_exists(cx, cy, cz)) continue;
-      const auto [a, b] = vox.cell(cx, cy, cz);
-      mn = std::min(mn, a);
-      mx = std::max(mx, b);
-    }
+    const auto [mn, mx] = record_interval(vox, edge, x, y, z);
     return codes_of(t, mn, mx);
   };
   auto position = [&](uint64_t x, uint64_t y, uint64_t z) {
@@ -328,7 +335,6 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
   const bool is_float = t.voxel_type == 4 || t.voxel_type == 5;
   // Cells per record edge: 1 (normal), 2 (grouped, ordered), metacell_edge (compact, at 464).
   const uint64_t edge = compact ? le(t.bytes, 464, 4) : variant == 1 ? 1 : 2;
-  const bool grouped = edge > 1;
 
   // Header.
   EXPECT_EQ(t.major, 1);
@@ -438,18 +444,7 @@ void check_tree_against_spec(const std::string& volume_path, const std::string& 
   }
 
   // The value interval of a record, from the voxels.
-  auto interval = [&](uint64_t x, uint64_t y, uint64_t z) {
-    if (!grouped) return vox.cell(x, y, z);
-    double mn = 1e300, mx = -1e300;
-    for (uint64_t k = 0; k < edge * edge * edge; ++k) {
-      const uint64_t cx = edge * x + k % edge, cy = edge * y + (k / edge) % edge, cz = edge * z + k / (edge * edge);
-      if (!vox.cell_exists(cx, cy, cz)) continue;
-      const auto [a, b] = vox.cell(cx, cy, cz);
-      mn = std::min(mn, a);
-      mx = std::max(mx, b);
-    }
-    return std::pair<double, double>{mn, mx};
-  };
+  auto interval = [&](uint64_t x, uint64_t y, uint64_t z) { return record_interval(vox, edge, x, y, z); };
 
   // The writer's entry order within runs of equal codes: Morton within bricks, z-y-x for metacells.
   EXPECT_EQ(entry_order_violations(t, vox, edge, volume.grid().edge, !compact), 0u);

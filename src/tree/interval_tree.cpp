@@ -695,7 +695,8 @@ QueryStats IntervalTree::query(const Volume& volume, double isovalue, const Acti
         },
         tbb::simple_partitioner());
   };
-  if (options.threads > 1) {
+  // A caller's ThreadLimit already bounds the current arena: a new arena only for a lower bound.
+  if (options.threads > 1 && tbb::this_task_arena::max_concurrency() > options.threads) {
     tbb::task_arena arena(options.threads);
     arena.execute(work);
   } else {

@@ -4,9 +4,9 @@
 // node, how many entries fall on each code of its low list and its high list ("cursors"); prefix
 // sums give each cursor its first output position, so every entry's final place is known before
 // anything is written. Scatter passes then regenerate the records in the same deterministic
-// order (bricks in file order, records in Morton order within a brick) and keep those landing in the current
-// window of positions; a window is as large as the memory budget allows, so an in-memory build
-// is the one-window case of the same code.
+// order (bricks in file order, records in Morton order within a brick) and keep those landing
+// in the current window of positions; a window is as large as the memory budget allows, so an
+// in-memory build is the one-window case of the same code.
 #include "tree/tree_build.h"
 
 #include <tbb/enumerable_thread_specific.h>
@@ -245,36 +245,36 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
   // Bricks own an even number of cells per axis but the last, so groups never straddle bricks.
   const uint64_t groups[3] = {(end[0] - begin[0] + 1) / 2, (end[1] - begin[1] + 1) / 2, (end[2] - begin[2] + 1) / 2};
   out.reserve(groups[0] * groups[1] * groups[2]);
-  for_each_in_morton_order(groups, [&](uint64_t i, uint64_t j, uint64_t k) {
-        const uint64_t x = begin[0] + 2 * i, y = begin[1] + 2 * j, z = begin[2] + 2 * k;
-        GroupCells<T> g;
-        read_group<T>(view, x - begin[0], y - begin[1], z - begin[2], x + 1 < ctx.cells[0], y + 1 < ctx.cells[1],
-                      z + 1 < ctx.cells[2], g);
-        T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
-        uint8_t index[8];
-        int n = 0;
-        for (int k = 0; k < 8; ++k)
-          if (g.valid & (1u << k)) {
-            mn = std::min(mn, g.cells[k].min);
-            mx = std::max(mx, g.cells[k].max);
-            index[n++] = uint8_t(k);
-          }
-        if (!keep(mn, mx)) return;
-        check_in_code_range(ctx, mn, mx);
-        Record r{low_code(*ctx.codes, mn), high_code(*ctx.codes, mx), ctx.geometry.pack(x / 2, y / 2, z / 2), 0, 0};
-        if (ordered) {
-          // Valid cells first, sorted; absent cells fill the tail (the query stops before them).
-          uint8_t by_min[8], by_max[8];
-          std::copy(index, index + n, by_min);
-          std::copy(index, index + n, by_max);
-          stable_sort_small(by_min, n, [&](uint8_t p, uint8_t q) { return g.cells[p].min < g.cells[q].min; });
-          stable_sort_small(by_max, n, [&](uint8_t p, uint8_t q) { return g.cells[p].max > g.cells[q].max; });
-          for (int k = 0, fill = n; k < 8; ++k)
-            if (!(g.valid & (1u << k))) by_min[fill] = by_max[fill] = uint8_t(k), ++fill;
-          r.order_low = pack_order(by_min);
-          r.order_high = pack_order(by_max);
-        }
-        out.push_back(r);
+  for_each_in_morton_order(groups, [&](uint64_t gi, uint64_t gj, uint64_t gk) {
+    const uint64_t x = begin[0] + 2 * gi, y = begin[1] + 2 * gj, z = begin[2] + 2 * gk;
+    GroupCells<T> g;
+    read_group<T>(view, x - begin[0], y - begin[1], z - begin[2], x + 1 < ctx.cells[0], y + 1 < ctx.cells[1],
+                  z + 1 < ctx.cells[2], g);
+    T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+    uint8_t index[8];
+    int n = 0;
+    for (int k = 0; k < 8; ++k)
+      if (g.valid & (1u << k)) {
+        mn = std::min(mn, g.cells[k].min);
+        mx = std::max(mx, g.cells[k].max);
+        index[n++] = uint8_t(k);
+      }
+    if (!keep(mn, mx)) return;
+    check_in_code_range(ctx, mn, mx);
+    Record r{low_code(*ctx.codes, mn), high_code(*ctx.codes, mx), ctx.geometry.pack(x / 2, y / 2, z / 2), 0, 0};
+    if (ordered) {
+      // Valid cells first, sorted; absent cells fill the tail (the query stops before them).
+      uint8_t by_min[8], by_max[8];
+      std::copy(index, index + n, by_min);
+      std::copy(index, index + n, by_max);
+      stable_sort_small(by_min, n, [&](uint8_t p, uint8_t q) { return g.cells[p].min < g.cells[q].min; });
+      stable_sort_small(by_max, n, [&](uint8_t p, uint8_t q) { return g.cells[p].max > g.cells[q].max; });
+      for (int k = 0, fill = n; k < 8; ++k)
+        if (!(g.valid & (1u << k))) by_min[fill] = by_max[fill] = uint8_t(k), ++fill;
+      r.order_low = pack_order(by_min);
+      r.order_high = pack_order(by_max);
+    }
+    out.push_back(r);
   });
 }
 

@@ -42,16 +42,24 @@ TEST(BenchCli, TreesReportsEveryStructureAndEachDeliversTheTableScansCells) {
   const auto& structures = j["volumes"][0]["structures"];
   uint64_t table_active = 0;
   std::vector<std::string> trees;
+  std::vector<bool> walked;
   for (const auto& s : structures) {
     if (s["structure"] == "brute force: per-cell min/max table") table_active = s["active_cells"].get<uint64_t>();
     if (!s.contains("tree")) continue;
     trees.push_back(s["tree"]);
-    for (const char* key : {"bytes", "bytes_per_cell", "build_seconds", "queries", "total_seconds", "tested_per_active"})
+    for (const char* key : {"bytes", "bytes_per_cell", "build_seconds", "queries", "total_seconds", "tested_per_active",
+                            "time_vs_normal_tree", "walk_u8_orders", "single_isovalue_threads"})
       EXPECT_TRUE(s.contains(key)) << key << " in " << s.dump();
     EXPECT_EQ(s["queries"].get<uint64_t>(), 256u);
     EXPECT_GE(s["tested_per_active"].get<double>(), 1.0);
+    walked.push_back(s["walk_u8_orders"].get<bool>());
+    if (s["tree"] == "normal") {
+      EXPECT_EQ(s["time_vs_normal_tree"].get<double>(), 1.0);
+    }
   }
-  EXPECT_EQ(trees, (std::vector<std::string>{"normal", "grouped", "ordered", "compact"}));
+  // The ordered tree twice: whole u8 groups in SSE registers, then its cell orders walked.
+  EXPECT_EQ(trees, (std::vector<std::string>{"normal", "grouped", "ordered", "ordered", "compact"}));
+  EXPECT_EQ(walked, (std::vector<bool>{false, false, false, true, false}));
   EXPECT_GT(table_active, 0u);
   for (const auto& s : structures) {
     if (s.contains("tree")) {
