@@ -103,6 +103,21 @@ TEST(Procedural, GeneratedSphereMatchesTheFormulaAtEveryVoxel) {
   EXPECT_EQ(u.voxel(0, 0, 0), 0);
 }
 
+// The generator evaluates noise row by row with the lattice hashed once per lattice cell; every
+// voxel must still be field_value's, the per-voxel definition, exactly.
+TEST(Procedural, GeneratedNoiseEqualsTheFieldAtEveryVoxel) {
+  ScratchDirectory dir;
+  for (const Dims dims : {Dims{37, 23, 19}, Dims{8, 64, 9}}) {
+    const Volume v(generate(dir, "n.vol", Field::noise, dims, VoxelType::f64, 7, 8));
+    const auto values = all_voxels(v);
+    uint64_t i = 0;
+    for (uint64_t z = 0; z < dims[2]; ++z)
+      for (uint64_t y = 0; y < dims[1]; ++y)
+        for (uint64_t x = 0; x < dims[0]; ++x, ++i)
+          ASSERT_EQ(values[i], field_value(Field::noise, dims, 7, double(x), double(y), double(z))) << x << " " << y << " " << z;
+  }
+}
+
 TEST(Procedural, TorusPeaksOnItsCircle) {
   const Dims dims{100, 100, 60};  // min_dim 60: circle radius 18 in z = 29.5, tube half-width 15
   auto f = [&](double x, double y, double z) { return field_value(Field::torus, dims, 1, x, y, z); };

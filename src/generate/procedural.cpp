@@ -1,6 +1,7 @@
 // Field definitions and the streaming generator.
 #include "generate/procedural.h"
 
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
@@ -61,6 +62,45 @@ double value_noise(double x, double y, double z, uint64_t seed) {
   return lerp(lerp(x00, x10, ty), lerp(x01, x11, ty), tz);
 }
 
+// value_noise along a row of voxels: the lattice corners change only every 1/f voxels, so they
+// are hashed once per lattice cell instead of per voxel (8 hashes of 4 splitmix rounds each, per
+// octave, were almost all of the generator's time). Same operations in the same order as
+// value_noise, so the same doubles.
+class NoiseRow {
+ public:
+  NoiseRow(double y, double z, double f, uint64_t seed) : f_(f), seed_(seed) {
+    const double fy = std::floor(y * f), fz = std::floor(z * f);
+    iy_ = int64_t(fy);
+    iz_ = int64_t(fz);
+    ty_ = smooth(y * f - fy);
+    tz_ = smooth(z * f - fz);
+  }
+  double at(double x) {
+    const double fx = std::floor(x * f_);
+    const int64_t ix = int64_t(fx);
+    if (!valid_ || ix != ix_) {
+      for (int k = 0; k < 2; ++k)
+        for (int j = 0; j < 2; ++j)
+          for (int i = 0; i < 2; ++i) c_[k][j][i] = lattice(ix + i, iy_ + j, iz_ + k, seed_);
+      ix_ = ix;
+      valid_ = true;
+    }
+    const double tx = smooth(x * f_ - fx);
+    auto lerp = [](double a, double b, double t) { return a + (b - a) * t; };
+    const double x00 = lerp(c_[0][0][0], c_[0][0][1], tx), x10 = lerp(c_[0][1][0], c_[0][1][1], tx);
+    const double x01 = lerp(c_[1][0][0], c_[1][0][1], tx), x11 = lerp(c_[1][1][0], c_[1][1][1], tx);
+    return lerp(lerp(x00, x10, ty_), lerp(x01, x11, ty_), tz_);
+  }
+
+ private:
+  double f_;
+  uint64_t seed_;
+  int64_t ix_ = 0, iy_, iz_;
+  bool valid_ = false;
+  double ty_, tz_;
+  double c_[2][2][2];
+};
+
 }  // namespace
 
 double field_value(Field field, const Dims& dims, uint64_t seed, double x, double y, double z) {
@@ -108,6 +148,34 @@ double field_value(Field field, const Dims& dims, uint64_t seed, double x, doubl
   return 0;
 }
 
+void field_row(Field field, const Dims& dims, uint64_t seed, uint64_t y, uint64_t z, double* out) {
+  if (field != Field::noise) {
+    for (uint64_t x = 0; x < dims[0]; ++x) out[x] = field_value(field, dims, seed, double(x), double(y), double(z));
+    return;
+  }
+  // The noise case of field_value, octave by octave over the row.
+  const double cx = 0.5 * double(dims[0] - 1), cy = 0.5 * double(dims[1] - 1), cz = 0.5 * double(dims[2] - 1);
+  const double min_dim = double(std::max<uint64_t>(2, std::min({dims[0], dims[1], dims[2]})));
+  const double base = 3.0 / min_dim;
+  const double yd = double(y), zd = double(z);
+  NoiseRow rows[4] = {{yd, zd, base * 1, seed}, {yd, zd, base * 2, seed + 1013}, {yd, zd, base * 4, seed + 2026},
+                      {yd, zd, base * 8, seed + 3039}};
+  for (uint64_t x = 0; x < dims[0]; ++x) {
+    const double xd = double(x);
+    double sum = 0, weight = 1.0, total = 0;
+    for (int octave = 0; octave < 4; ++octave) {
+      const double n = rows[octave].at(xd);
+      const double ridge = 1.0 - std::fabs(2.0 * n - 1.0);
+      sum += weight * ridge * ridge * ridge * ridge;
+      total += weight;
+      weight *= 0.5;
+    }
+    const double r = std::sqrt((xd - cx) * (xd - cx) + (yd - cy) * (yd - cy) + (zd - cz) * (zd - cz)) / (0.5 * min_dim);
+    const double envelope = std::clamp(1.25 - r, 0.0, 1.0);
+    out[x] = std::clamp(sum / total * envelope * 1.2, 0.0, 1.0);
+  }
+}
+
 double field_to_stored(VoxelType type, double unit_value) {
   switch (type) {
     case VoxelType::u8: return std::round(unit_value * 255.0);
@@ -137,14 +205,16 @@ void generate_volume(const std::string& output, const GenerateOptions& options) 
   Progress progress("generate " + output, d.dims[2]);
   for (uint64_t z0 = 0; z0 < d.dims[2]; z0 += batch) {
     const uint64_t count = std::min(batch, d.dims[2] - z0);
+    tbb::enumerable_thread_specific<std::vector<double>> rows;
     tbb::parallel_for(uint64_t(0), count * d.dims[1], [&](uint64_t row) {
       const uint64_t z = z0 + row / d.dims[1], y = row % d.dims[1];
+      std::vector<double>& values = rows.local();
+      values.resize(d.dims[0]);
+      field_row(options.field, d.dims, options.seed, y, z, values.data());
       dispatch_voxel_type(d.type, [&](auto tag) {
         using T = decltype(tag);
         T* out = reinterpret_cast<T*>(buffer.data()) + row * d.dims[0];
-        for (uint64_t x = 0; x < d.dims[0]; ++x)
-          out[x] = static_cast<T>(field_to_stored(d.type, field_value(options.field, d.dims, options.seed,
-                                                                      double(x), double(y), double(z))));
+        for (uint64_t x = 0; x < d.dims[0]; ++x) out[x] = static_cast<T>(field_to_stored(d.type, values[x]));
       });
     });
     writer.write_slices(buffer.data(), count);

@@ -20,6 +20,10 @@ const char* field_name(Field field);
 // noise: ridged multi-octave value noise, thin sheets and tubes at many isovalues.
 double field_value(Field field, const Dims& dims, uint64_t seed, double x, double y, double z);
 
+// field_value at every voxel x = 0..dims[0]-1 of row (y, z), the same doubles, into out[0..dims[0]);
+// the noise field hashes its lattice once per lattice cell along the row instead of per voxel.
+void field_row(Field field, const Dims& dims, uint64_t seed, uint64_t y, uint64_t z, double* out);
+
 // Converts a field value in [0, 1] to the stored type: integers scale to the type's positive range.
 double field_to_stored(VoxelType type, double unit_value);
 
