@@ -14,6 +14,7 @@
 #include "render/render_session.h"
 #include "test_support.h"
 #include "tree/tree_build.h"
+#include "volume/volume_writer.h"
 
 namespace matryoshka {
 namespace {
@@ -283,6 +284,66 @@ TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
       ++checked;
     }
   EXPECT_GT(checked, 300);
+}
+
+// Quantized data whose isovalue is a stored value has plateaus: here 127 for x < 9, 128 on
+// x = 9, 129 beyond, so at q = 128 the first surface a +x ray meets is the plane x = 9,
+// a face between cells. The ray enters the cell beyond that face a rounding error inside it,
+// where the field is 128 + 1e-17: that must count as the hit (the cell before excludes its exit
+// point). Leaked rays used to pass through such faces (pinholes on the u8 sphere at q = 128).
+TEST(Render, PlateauFaceAtTheIsovalueIsHitWithoutPinholes) {
+  ScratchDirectory dir;
+  const uint64_t n = 24;
+  VolumeDescription d;
+  d.dims = {n, n, n};
+  d.type = VoxelType::u8;
+  d.brick_edge = 8;
+  const std::string path = dir.path("plateau.vol");
+  {
+    std::vector<uint8_t> voxels(n * n * n);
+    for (uint64_t i = 0; i < voxels.size(); ++i) {
+      const uint64_t x = i % n;
+      voxels[i] = x < 9 ? 127 : x == 9 ? 128 : 129;
+    }
+    VolumeWriter w(path, d);
+    w.write_slices(voxels.data(), n);
+    w.finish();
+  }
+  Volume volume(path);
+  TreeBuildOptions o;
+  o.variant = TreeVariant::ordered;
+  build_tree(volume, dir.path("plateau.tree"), o);
+  Scene scene;
+  scene.volume_path = path;
+  scene.surfaces = {Surface{128}};
+  RenderSession s(scene);
+  uint64_t checked = 0, wrong = 0;
+  const double views[][2] = {{17, 11}, {-23, 29}, {31, -7}, {3, -41}, {44, 19}};
+  for (const auto& v : views) {
+    CameraSpec c;
+    c.azimuth = v[0];
+    c.elevation = v[1];
+    c.width = c.height = 96;
+    const FrameResult f = s.render(c);
+    for (uint32_t j = 0; j < c.height; ++j)
+      for (uint32_t i = 0; i < c.width; ++i) {
+        // Where the ray meets x = 9, and where it enters the volume's box [0, n-1]^3.
+        const Vec3 o0 = f.camera.ray_origin(i, j), dir = f.camera.dir;
+        const double t9 = (9 - o0.x) / dir.x;
+        const Vec3 p9 = o0 + dir * t9;
+        if (!(p9.y > 0.5 && p9.y < n - 1.5 && p9.z > 0.5 && p9.z < n - 1.5)) continue;
+        double t_in = -1e300;
+        const double lo[3] = {o0.x, o0.y, o0.z}, dd[3] = {dir.x, dir.y, dir.z};
+        for (int a = 0; a < 3; ++a)
+          if (dd[a] != 0) t_in = std::max(t_in, std::min((0 - lo[a]) / dd[a], (double(n - 1) - lo[a]) / dd[a]));
+        if (o0.x + dir.x * t_in > 8.5) continue;  // entered through a side at or past the plateau
+        ++checked;
+        const double t = f.image.depth[uint64_t(j) * c.width + i];
+        if (!(std::fabs(t - t9) <= 1e-6 * (1 + std::fabs(t9)))) ++wrong;
+      }
+  }
+  EXPECT_GT(checked, 5000u);
+  EXPECT_EQ(wrong, 0u) << "of " << checked << " rays through the plateau face";
 }
 
 TEST(Render, BadScenesGiveClearErrors) {

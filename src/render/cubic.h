@@ -131,7 +131,10 @@ inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) 
   };
   for (int k = 0; k + 1 < n; ++k) {
     const double v = value[k];
-    if (v == 0) {
+    // At the entry, a value within rounding of zero is a root too: on a plateau of the data at
+    // the isovalue (a stored value of quantized data) the surface is a cell face, and the entry
+    // point, computed a rounding error inside the cell, evaluates to +-1e-17 instead of 0.
+    if (v == 0 || (k == 0 && std::fabs(v) <= touch)) {
       push(split[k]);
     } else if (k > 0 && std::fabs(v) <= touch && (value[k - 1] < 0) == (v < 0) && (value[k + 1] < 0) == (v < 0)) {
       push(split[k]);  // the ray touches the surface at this extremum
