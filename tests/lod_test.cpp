@@ -393,6 +393,63 @@ TEST(Lod, PyramidBuildsUnderAMemoryCapSmallerThanTheVolume) {
   EXPECT_TRUE(levels.warnings.empty());
 }
 
+// The viewer's connections share one opened level stack, as they share the level-0 volume and
+// tree: every session draws from the same mapped level files, and draws what a session that
+// opened its own files draws.
+TEST(Lod, SessionsShareOneOpenedLevelStack) {
+  ScratchDirectory dir;
+  const std::string path = sphere_with_levels(dir, "s", 2, {129, 129, 129});
+  auto volume = std::make_shared<const Volume>(path);
+  auto tree = std::make_shared<const IntervalTree>(default_tree_for_volume(path));
+  auto levels = std::make_shared<const LevelStack>(open_levels(*volume, true));
+  ASSERT_EQ(levels->count(), 3u);
+  Scene scene = sphere_scene(path);
+  scene.camera.zoom = 0.5;  // cells of a quarter pixel: level 2
+  RenderSession own(scene);
+  const FrameResult expected = own.render(scene.camera);
+  ASSERT_EQ(expected.level, 2u);
+  RenderSession a(scene, volume, tree, levels), b(scene, volume, tree, levels);
+  for (RenderSession* s : {&a, &b}) {
+    ASSERT_EQ(s->level_count(), 3u);
+    EXPECT_EQ(&s->level_volume(1), levels->levels[0].volume.get());
+    EXPECT_EQ(&s->level_volume(2), levels->levels[1].volume.get());
+    const FrameResult f = s->render(scene.camera);
+    EXPECT_EQ(f.level, 2u);
+    EXPECT_TRUE(same_image(f.image, expected.image));
+  }
+  EXPECT_EQ(levels.use_count(), 3);  // the stack, a and b: nothing reopened
+  // Levels opened without trees cannot serve the Matryoshka renderer.
+  auto bare = std::make_shared<const LevelStack>(open_levels(*volume, false));
+  EXPECT_THROW(RenderSession(scene, volume, tree, bare), Error);
+}
+
+// A session opened with LOD off has no levels; a later scene with LOD on opens them, and the
+// frames are those of a session opened with that scene.
+TEST(Lod, SetSceneTurnsLevelsOnInASessionOpenedWithLodOff) {
+  ScratchDirectory dir;
+  const std::string path = sphere_with_levels(dir, "s", 2, {129, 129, 129});
+  Scene off = sphere_scene(path);
+  off.camera.zoom = 0.5;
+  off.lod.mode = LodMode::off;
+  RenderSession session(off);
+  EXPECT_EQ(session.level_count(), 1u);
+  EXPECT_EQ(session.render(off.camera).level, 0u);
+  for (LodMode mode : {LodMode::automatic, LodMode::fixed}) {
+    Scene on = off;
+    on.lod.mode = mode;
+    on.lod.level = 1;
+    session.set_scene(on);
+    EXPECT_EQ(session.level_count(), 3u);
+    const FrameResult f = session.render(on.camera);
+    EXPECT_EQ(f.level, mode == LodMode::automatic ? 2u : 1u);
+    RenderSession fresh(on);
+    EXPECT_TRUE(same_image(f.image, fresh.render(on.camera).image));
+  }
+  session.set_scene(off);
+  EXPECT_EQ(session.render(off.camera).level, 0u);
+  EXPECT_TRUE(session.warnings().empty());
+}
+
 TEST(Lod, BadLevelCountsAreRefused) {
   EXPECT_THROW(pyramid_dims({64, 64, 64}, 0), Error);
   EXPECT_THROW(pyramid_dims({64, 64, 64}, kMaxLevels + 1), Error);

@@ -41,8 +41,9 @@ RenderSession::RenderSession(Scene scene) : scene_(std::move(scene)) {
   complete_open();
 }
 
-RenderSession::RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree)
-    : scene_(std::move(scene)), volume_(std::move(volume)), tree_(std::move(tree)) {
+RenderSession::RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree,
+                             std::shared_ptr<const LevelStack> levels)
+    : scene_(std::move(scene)), volume_(std::move(volume)), tree_(std::move(tree)), levels_(std::move(levels)) {
   check_surface_count(scene_.surfaces.size());
   if (!volume_) throw Error("a render session needs a volume", 2);
   scene_.volume_path = volume_->path();
@@ -55,16 +56,13 @@ RenderSession::RenderSession(Scene scene, std::shared_ptr<const Volume> volume, 
 
 void RenderSession::complete_open() {
   if (tree_) tree_->check_volume(*volume_);
-  levels_ = std::make_unique<LevelStack>();
-  if (scene_.lod.mode != LodMode::off) {
-    *levels_ = open_levels(*volume_, scene_.renderer == RendererKind::matryoshka);
-    warnings_.insert(warnings_.end(), levels_->warnings.begin(), levels_->warnings.end());
-    if (scene_.lod.mode == LodMode::fixed && scene_.lod.level >= levels_->count())
-      warnings_.push_back("levels: level " + std::to_string(scene_.lod.level) + " is not available (" +
-                          (levels_->manifest_present ? "levels 0.." + std::to_string(levels_->count() - 1) + " are"
-                                                     : "no " + levels_->manifest_path + ": only level 0 is") +
-                          "); rendering level 0");
+  if (levels_) {
+    if (scene_.renderer == RendererKind::matryoshka)
+      for (const OpenLevel& l : levels_->levels)
+        if (!l.tree) throw Error(volume_->path() + ": shared levels were opened without their trees", 2);
+    usable_levels_ = levels_->count();
   }
+  open_levels_if_needed();
   for (const Surface& s : scene_.surfaces) {
     if (!std::isfinite(s.isovalue)) throw Error("isovalue must be finite", 2);
     if (s.isovalue < volume_->header().value_min || s.isovalue > volume_->header().value_max) {
@@ -76,17 +74,37 @@ void RenderSession::complete_open() {
   }
 }
 
+// Levels are opened the first time a scene has LOD on (at open, or by a later set_scene).
+void RenderSession::open_levels_if_needed() {
+  if (scene_.lod.mode == LodMode::off) return;
+  if (!levels_) {
+    levels_ = std::make_shared<const LevelStack>(open_levels(*volume_, scene_.renderer == RendererKind::matryoshka));
+    usable_levels_ = levels_->count();
+  }
+  if (!levels_reported_) {
+    warnings_.insert(warnings_.end(), levels_->warnings.begin(), levels_->warnings.end());
+    levels_reported_ = true;
+  }
+  if (scene_.lod.mode == LodMode::fixed && scene_.lod.level >= usable_levels_)
+    warnings_.push_back("levels: level " + std::to_string(scene_.lod.level) + " is not available (" +
+                        (levels_->manifest_present ? "levels 0.." + std::to_string(usable_levels_ - 1) + " are"
+                                                   : "no " + levels_->manifest_path + ": only level 0 is") +
+                        "); rendering level 0");
+}
+
 RenderSession::~RenderSession() = default;
 
-uint32_t RenderSession::level_count() const { return levels_->count(); }
+uint32_t RenderSession::level_count() const { return scene_.lod.mode == LodMode::off ? 1 : usable_levels_; }
+
+const OpenLevel& RenderSession::open_level(uint32_t level) const { return levels_->levels[level - 1]; }
 
 const Volume& RenderSession::level_volume(uint32_t level) const {
-  if (level == 0 || level >= levels_->count()) return *volume_;
-  return *levels_->levels[level - 1].volume;
+  if (level == 0 || level >= level_count()) return *volume_;
+  return *open_level(level).volume;
 }
 
 uint32_t RenderSession::level_for(const CameraSpec& spec) const {
-  const uint32_t count = levels_->count();
+  const uint32_t count = level_count();
   switch (scene_.lod.mode) {
     case LodMode::off: return 0;
     case LodMode::fixed: return scene_.lod.level < count ? scene_.lod.level : 0;
@@ -98,7 +116,7 @@ uint32_t RenderSession::level_for(const CameraSpec& spec) const {
 }
 
 void RenderSession::drop_levels_from(uint32_t level, const std::string& why) {
-  levels_->levels.resize(level - 1);
+  usable_levels_ = std::min(usable_levels_, level);
   warnings_.push_back("levels: level " + std::to_string(level) + " failed (" + why + "); using levels 0.." +
                       std::to_string(level - 1));
   if (prepared_level_ >= level) prepared_ = false;
@@ -126,7 +144,9 @@ void RenderSession::set_scene(const Scene& scene) {
   Scene next = scene;
   next.volume_path = scene_.volume_path;
   next.tree_path = scene_.tree_path;
+  const bool lod_changed = next.lod.mode != scene_.lod.mode || next.lod.level != scene_.lod.level;
   scene_ = std::move(next);
+  if (lod_changed) open_levels_if_needed();
 }
 
 void RenderSession::prepare() { prepare_level(level_for(scene_.camera)); }
@@ -135,7 +155,7 @@ void RenderSession::prepare_level(uint32_t level) {
   if (prepared_ && prepared_level_ == level) return;
   prepared_ = false;  // until this level's query completes (a corrupt level may throw half-way)
   const Volume& volume = level_volume(level);
-  const IntervalTree* tree = level == 0 ? tree_.get() : levels_->levels[level - 1].tree.get();
+  const IntervalTree* tree = level == 0 ? tree_.get() : open_level(level).tree.get();
   layers_.reset();  // one level's layers at a time: the finest can be most of the memory
   macrocells_.reset();
   active_cells_.assign(scene_.surfaces.size(), 0);
@@ -175,7 +195,7 @@ void RenderSession::render(const CameraSpec& spec, FrameResult& r) {
     try {
       prepare_level(r.level);
       const Volume& volume = level_volume(r.level);
-      const Camera camera = r.level == 0 ? r.camera : level_camera(r.camera, levels_->levels[r.level - 1].scale);
+      const Camera camera = r.level == 0 ? r.camera : level_camera(r.camera, open_level(r.level).scale);
       const double start = now_seconds();
       if (scene_.renderer == RendererKind::matryoshka)
         render_matryoshka_frame(volume, *layers_, camera, scene_, r.image, r.stats, workspace_);

@@ -26,6 +26,7 @@ struct FrameResult {
 };
 
 struct LevelStack;
+struct OpenLevel;
 
 class RenderSession {
  public:
@@ -33,8 +34,10 @@ class RenderSession {
   explicit RenderSession(Scene scene);
   // A session over a volume and tree that are already open, shared with other sessions (the
   // viewer's connections): the mapped files and the zstd brick cache exist once. `tree` may be
-  // null for the ray-casting renderers.
-  RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree);
+  // null for the ray-casting renderers. `levels` (open_levels of that volume, with trees) shares
+  // the levels of detail the same way; null: the session opens them itself when its scene asks.
+  RenderSession(Scene scene, std::shared_ptr<const Volume> volume, std::shared_ptr<const IntervalTree> tree,
+                std::shared_ptr<const LevelStack> levels = nullptr);
   ~RenderSession();
 
   const Scene& scene() const { return scene_; }
@@ -79,8 +82,15 @@ class RenderSession {
   double query_seconds_ = 0, layer_seconds_ = 0;
   std::vector<std::string> warnings_;
   bool prepared_ = false;
-  std::unique_ptr<LevelStack> levels_;  // levels 1.. (empty with LOD off or without levels)
+  // Levels 1.. as opened (read-only, possibly shared with other sessions; null until a scene
+  // with LOD on asks for them), and how many levels this session still uses, level 0 included
+  // (a level found corrupt mid-frame is dropped here, not in the shared stack).
+  std::shared_ptr<const LevelStack> levels_;
+  uint32_t usable_levels_ = 1;
+  bool levels_reported_ = false;  // the stack's warnings are in warnings_
   uint32_t prepared_level_ = 0;
+  void open_levels_if_needed();
+  const OpenLevel& open_level(uint32_t level) const;
   void prepare_level(uint32_t level);
   void drop_levels_from(uint32_t level, const std::string& why);
 };

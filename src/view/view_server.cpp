@@ -23,6 +23,7 @@
 
 #include "core/error.h"
 #include "core/progress.h"
+#include "lod/level_files.h"
 #include "render/render_session.h"
 #include "tree/interval_tree.h"
 #include "tree/tree_build.h"
@@ -113,6 +114,7 @@ struct SessionData {
 struct ViewServer::Impl {
   ViewOptions options;
   std::shared_ptr<const Volume> volume;
+  std::shared_ptr<const LevelStack> levels;
   Scene base_scene;
   ViewState initial;
   std::string token, cookie_name;
@@ -290,7 +292,7 @@ void Connection::work() {
     try {
       const Scene scene = scene_for_view(server->base_scene, state);
       const Clock::time_point start = Clock::now();
-      if (!session) session = std::make_unique<RenderSession>(scene, server->volume, tree);
+      if (!session) session = std::make_unique<RenderSession>(scene, server->volume, tree, server->levels);
       else session->set_scene(scene);  // re-queries only when the isovalues changed
       const bool queried = !session->prepared();
       session->prepare();
@@ -686,7 +688,7 @@ void ViewServer::Impl::start_still(lws* wsi, const std::shared_ptr<HttpResponse>
     std::thread t([this, response, state, tree_now, done] {
       uint64_t accounted = 0;
       try {
-        RenderSession session(scene_for_view(base_scene, state), volume, tree_now);
+        RenderSession session(scene_for_view(base_scene, state), volume, tree_now, levels);
         session.prepare();
         FrameResult frame;
         accounted = session_bytes(session, frame, state.width, state.height);
@@ -824,6 +826,9 @@ ViewServer::ViewServer(ViewOptions options) : impl_(std::make_unique<Impl>(std::
     pthread_sigmask(SIG_BLOCK, &set, nullptr);
   }
   s.volume = std::make_shared<const Volume>(s.options.volume_path);
+  // Levels of detail, opened once like the volume and tree and shared by every connection.
+  s.levels = std::make_shared<const LevelStack>(open_levels(*s.volume, true));
+  for (const std::string& w : s.levels->warnings) std::fprintf(stderr, "matryoshka view: warning: %s\n", w.c_str());
   s.token = s.options.token.empty() ? random_token() : s.options.token;
   s.memory_budget = s.options.memory_budget ? s.options.memory_budget : default_memory_budget();
   s.base_scene.volume_path = s.options.volume_path;
