@@ -57,7 +57,8 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         o.range_low = args->range[0];
         o.range_high = args->range[1];
       }
-      // The volume is opened for --levels only: build_tree_file opens its own, sized to the budget.
+      // With --levels the tree and the pyramid read one Volume (opened as build_tree_file opens
+      // its own), so the pyramid's pass over level 0 does not verify every brick's CRC again.
       VolumeOpenOptions open_options;
       open_options.cache_bytes = brick_cache_bytes_for(o.memory_budget ? o.memory_budget : default_memory_budget());
       std::unique_ptr<Volume> volume;
@@ -65,7 +66,7 @@ void register_tree_commands(CLI::App& app, CommandSet& commands) {
         volume = std::make_unique<Volume>(args->volume, open_options);
         pyramid_dims(volume->dims(), args->levels);  // refuse a bad --levels before any work
       }
-      const TreeBuildReport r = build_tree_file(args->volume, args->output, o);
+      const TreeBuildReport r = volume ? build_tree(*volume, args->output, o) : build_tree_file(args->volume, args->output, o);
       nlohmann::json report = r.to_json();
       if (args->levels) {
         pyramid.levels = args->levels;
