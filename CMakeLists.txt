@@ -93,6 +93,7 @@ endif()
 # --- end reliability block ---
 
 file(GLOB_RECURSE library_sources CONFIGURE_DEPENDS src/*.cpp)
+list(FILTER library_sources EXCLUDE REGEX "src/distributed/.*\\.cpp$")  # matryoshka_distributed, with MPI (below)
 if(NOT MATRYOSHKA_WITH_OPENVDB)
   list(FILTER library_sources EXCLUDE REGEX "src/import/openvdb_.*\\.cpp$")
 endif()
@@ -190,6 +191,14 @@ if(MATRYOSHKA_BUILD_TESTS AND MATRYOSHKA_WITH_VIEW)
   else()
     message(WARNING "node, npm or chromium not found: the browser tests are left out (scripts/install-deps.sh installs them)")
   endif()
+endif()
+
+# --- Distributed rendering over MPI (issue 13): src/distributed/, matryoshka-mpi, tests/distributed/ ---
+find_package(MPI COMPONENTS CXX QUIET)
+if(MPI_CXX_FOUND)
+  include(cmake/distributed.cmake)
+else()
+  message(WARNING "MPI not found: matryoshka-mpi is left out (scripts/install-deps.sh installs Open MPI)")
 endif()
 
 if(MATRYOSHKA_WITH_PYTHON)

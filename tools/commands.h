@@ -9,6 +9,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "render/render_session.h"
+
 namespace matryoshka {
 
 class CommandSet {
@@ -23,6 +25,21 @@ class CommandSet {
  private:
   std::vector<std::pair<CLI::App*, std::function<int()>>> actions_;
 };
+
+// The flags of `matryoshka render`, shared with `matryoshka-mpi render` (tools/mpi/), which takes
+// every one of them: registered on a subcommand, then turned into the job they describe.
+struct RenderFlags {
+  std::string volume, scene, tree, output = "render.png", depth, view, direction, up, renderer, background, method;
+  double march_step = 0;
+  std::vector<std::string> isos;
+  uint32_t size = 0, width = 0, height = 0, orbit = 0;
+  double zoom = 0, lod_pixels = 0;
+  int threads = 0, level = -1;
+  std::string lod;
+  bool json = false, no_shading = false, no_layer_culling = false;
+};
+void add_render_flags(CLI::App* subcommand, RenderFlags& flags);
+RenderJob render_job_from_flags(const RenderFlags& flags);  // throws Error (exit code 2) on bad flags
 
 void register_commands(CLI::App& app, CommandSet& commands);
 // The process's command line as main() received it (import re-runs itself in a child with it).

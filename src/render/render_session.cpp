@@ -258,6 +258,7 @@ nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, Fram
   FrameResult& f = first_frame && views.size() == 1 ? *first_frame : local;
   for (size_t k = 0; k < views.size(); ++k) {
     session.render(views[k], f);
+    if (job.after_render) job.after_render(uint32_t(k), f);
     seconds.push_back(f.seconds);
     frames.push_back({{"azimuth", f.azimuth}, {"elevation", f.elevation}, {"seconds", f.seconds},
                       {"cells_visited", f.stats.cells_visited}, {"cells_culled", f.stats.cells_culled},

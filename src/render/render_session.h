@@ -2,6 +2,7 @@
 // Matryoshka layers, then any number of frames. This is what `matryoshka render` and the
 // benchmarks drive.
 #pragma once
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -92,6 +93,9 @@ struct RenderJob {
   Scene scene;
   uint32_t orbit_frames = 0;  // 0: one frame at the scene's camera
   std::string png_path, depth_path;
+  // Called on each frame right after it is rendered, before it is reported or written: the
+  // distributed renderer (src/distributed/) composites the ranks' partial images here.
+  std::function<void(uint32_t frame, FrameResult& result)> after_render;
 };
 
 // Renders the job, writes the PNG (first frame) and depth, and returns the JSON report.

@@ -110,6 +110,7 @@ struct RecordContext {
   bool range_limited = false;
   bool with_orders = true;  // the counting pass needs codes only
   double range_low = 0, range_high = 0;
+  const std::vector<uint8_t>* bricks = nullptr;  // TreeBuildOptions::bricks (null: all)
 };
 
 // The codes assume every value lies in the volume header's [value_min, value_max] (integer codes
@@ -249,6 +250,10 @@ void brick_records(const RecordContext& ctx, uint64_t brick_index, std::vector<R
 }
 
 void records_for_brick(const RecordContext& ctx, uint64_t brick, std::vector<Record>& out) {
+  if (ctx.bricks && !(*ctx.bricks)[brick]) {
+    out.clear();
+    return;
+  }
   dispatch_voxel_type(ctx.volume->type(), [&](auto tag) { brick_records<decltype(tag)>(ctx, brick, out); });
 }
 
@@ -327,6 +332,12 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   ctx.geometry = TreeGeometry::make(volume.dims(), options.variant, metacell_edge);
   if (ctx.geometry.ref_bytes > 8) fail(volume.path(), "too large for a tree: cell coordinates need more than 64 bits");
   ctx.cells = volume.cell_dims();
+  if (!options.bricks.empty()) {
+    if (options.bricks.size() != volume.grid().brick_count())
+      fail(output, "internal: the brick selection has " + std::to_string(options.bricks.size()) + " flags for " +
+                       std::to_string(volume.grid().brick_count()) + " bricks");
+    ctx.bricks = &options.bricks;
+  }
   if (options.range_low || options.range_high) {
     ctx.range_limited = true;
     ctx.range_low = options.range_low.value_or(volume.header().value_min);
@@ -344,7 +355,8 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
   uint64_t record_bound = 1;
   for (int a = 0; a < 3; ++a) record_bound *= ctx.geometry.record_dims[a];
   uint64_t volume_bytes = 0;  // stored bytes of all bricks: what one pass over the volume reads
-  for (uint64_t b = 0; b < bricks; ++b) volume_bytes += volume.brick_entry(b).stored_bytes;
+  for (uint64_t b = 0; b < bricks; ++b)
+    if (!ctx.bricks || (*ctx.bricks)[b]) volume_bytes += volume.brick_entry(b).stored_bytes;
   const bool keep_records = record_bound <= report.memory_budget / 2 / sizeof(Record) &&
                             record_bound * sizeof(Record) <= volume_bytes / 4;
   std::vector<std::vector<Record>> kept(keep_records ? bricks : 0);

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -20,6 +21,9 @@ struct TreeBuildOptions {
   uint32_t metacell_edge = 0;  // compact trees: cells per metacell edge (0 = kDefaultMetacellEdge)
   std::optional<double> range_low, range_high;  // keep only records active somewhere in [low, high]
   bool show_progress = true;
+  // When not empty, one flag per brick index: only the cells of bricks flagged 1 are indexed (a
+  // block of `matryoshka-mpi preprocess`; the other bricks are never read).
+  std::vector<uint8_t> bricks;
 };
 
 struct TreeBuildReport {

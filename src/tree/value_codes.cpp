@@ -48,6 +48,7 @@ ValueCodes ValueCodes::for_volume(const Volume& volume, uint32_t max_codes) {
   sample.reserve(std::min<uint64_t>(voxels, (1ull << 22) + volume.grid().brick_count()) + 2);
   const uint32_t vs = voxel_size(h.type);
   for (uint64_t b = 0; b < volume.grid().brick_count(); ++b) {
+    if (!volume.brick_readable(b)) continue;  // a distributed block samples its own bricks
     const BrickView view = volume.brick(b);
     const uint64_t n = uint64_t(view.extent[0]) * view.extent[1] * view.extent[2];
     dispatch_voxel_type(h.type, [&](auto tag) {

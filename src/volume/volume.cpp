@@ -86,6 +86,12 @@ void Volume::verify_brick(uint64_t index, const uint8_t* stored) const {
 }
 
 BrickView Volume::brick(uint64_t index) const {
+  if (fence_ && index < fence_->owned.size() && !fence_->owned[index]) {
+    const auto ghost = fence_->ghosts.find(index);
+    if (ghost != fence_->ghosts.end()) return ghost->second;
+    fail(path(), "brick " + std::to_string(index) + " lies outside " + fence_->owner +
+                     " and is not one of its ghost bricks (a rank read another rank's brick)");
+  }
   const BrickEntry e = brick_entry(index);
   const auto c = grid_.coords(index);
   BrickView view;
@@ -144,6 +150,13 @@ double Volume::voxel(uint64_t x, uint64_t y, uint64_t z) const {
   return dispatch_voxel_type(header_.type, [&](auto tag) {
     return double(read_voxel<decltype(tag)>(*this, x, y, z));
   });
+}
+
+std::vector<uint64_t> Volume::touched_bricks() const {
+  std::vector<uint64_t> out;
+  for (uint64_t b = 0; b < grid_.brick_count(); ++b)
+    if (verified_[b].load(std::memory_order_relaxed)) out.push_back(b);
+  return out;
 }
 
 void Volume::verify_all() const {

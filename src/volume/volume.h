@@ -7,6 +7,7 @@
 #include <cstring>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "core/mapped_file.h"
@@ -28,6 +29,15 @@ struct BrickView {
 inline uint64_t brick_cache_bytes_for(uint64_t memory_bytes) {
   return memory_bytes / 8 < (256ull << 20) ? memory_bytes / 8 : (256ull << 20);
 }
+
+// Limits what brick() serves to one block of bricks (a rank of `matryoshka-mpi`, src/distributed/):
+// a brick outside it comes from `ghosts` (the voxels its owner sent: the planes next to the block
+// that central differences read) or is refused, so a rank provably reads only its own bricks.
+struct BrickFence {
+  std::vector<uint8_t> owned;                      // per brick index: 1 = read from the file
+  std::unordered_map<uint64_t, BrickView> ghosts;  // part of a brick: origin and extent of that part
+  std::string owner;                               // for errors, e.g. "rank 3's block"
+};
 
 struct VolumeOpenOptions {
   // Bound on decompressed zstd bricks held at once; 0 = brick_cache_bytes_for(the memory available:
@@ -62,6 +72,12 @@ class Volume {
   // One voxel, as a double: a slow path for tools and tests, not for inner loops.
   double voxel(uint64_t x, uint64_t y, uint64_t z) const;
 
+  // Confines brick() to the fence (before the volume is shared between threads); nullptr lifts it.
+  void set_fence(std::shared_ptr<const BrickFence> fence) { fence_ = std::move(fence); }
+  bool brick_readable(uint64_t index) const { return !fence_ || fence_->owned[index]; }
+  // Indices of the bricks served from the file so far (each verified once), ascending.
+  std::vector<uint64_t> touched_bricks() const;
+
   // Checks every brick's checksum and decodability; throws FormatError on the first bad one.
   void verify_all() const;
 
@@ -93,6 +109,7 @@ class Volume {
   mutable std::unique_ptr<std::atomic<uint8_t>[]> verified_;
   mutable std::atomic<uint64_t> bytes_touched_{0};
   mutable std::atomic<uint64_t> bricks_touched_{0};
+  std::shared_ptr<const BrickFence> fence_;
 };
 
 // Typed reads that cross brick boundaries: one voxel or a box, via the brick grid.
