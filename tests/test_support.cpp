@@ -43,10 +43,12 @@ static std::string slurp(const std::string& path) {
   return s.str();
 }
 
-CommandResult run_cli(const std::string& arguments) {
+CommandResult run_cli(const std::string& arguments) { return run_command(std::string(MATRYOSHKA_CLI) + " " + arguments); }
+
+CommandResult run_command(const std::string& command_line) {
   ScratchDirectory scratch;
   const std::string out = scratch.path("stdout"), err = scratch.path("stderr");
-  const std::string command = std::string(MATRYOSHKA_CLI) + " " + arguments + " >" + out + " 2>" + err + " </dev/null";
+  const std::string command = command_line + " >" + out + " 2>" + err + " </dev/null";
   const int status = std::system(command.c_str());
   CommandResult r;
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);

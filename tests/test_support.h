@@ -35,6 +35,8 @@ struct CommandResult {
 };
 // Runs the matryoshka CLI with `arguments` (shell-quoted by the caller), capturing stdout/stderr.
 CommandResult run_cli(const std::string& arguments);
+// Runs a shell command line the same way (stdin from /dev/null).
+CommandResult run_command(const std::string& command_line);
 
 // SHA-256 of a byte range, as lowercase hex (an independent check against PROVENANCE files).
 std::string sha256_hex(const void* data, size_t size);

@@ -20,15 +20,6 @@ std::vector<std::string>& command_line() {
   return line;
 }
 
-void print_json(const nlohmann::json& value) { std::printf("%s\n", value.dump(2).c_str()); }
-
-void write_json_file(const std::string& path, const nlohmann::json& value) {
-  OutputFile out(path);
-  const std::string text = value.dump(2) + "\n";
-  out.append(text.data(), text.size());
-  out.commit();
-}
-
 namespace {
 
 VoxelType voxel_type_or_fail(const std::string& name) {

@@ -12,6 +12,8 @@ namespace matryoshka {
 
 namespace {
 
+bool is_count(const nlohmann::json& v) { return v.is_number_unsigned() || (v.is_number_integer() && v.get<int64_t>() >= 0); }
+
 // Cells of bricks [b0, b1) along an axis.
 uint64_t axis_cells(const BrickGrid& grid, int axis, uint64_t b0, uint64_t b1) {
   const uint64_t cells = grid.dims[axis] > 0 ? grid.dims[axis] - 1 : 0;
@@ -69,7 +71,7 @@ struct Splitter {
 };
 
 uint64_t get_u64(const nlohmann::json& j, const char* key, const std::string& path, const std::string& where) {
-  if (!j.contains(key) || !j[key].is_number_unsigned())
+  if (!j.contains(key) || !is_count(j[key]))
     throw Error(path + ": " + where + key + ": expected a non-negative integer", 1);
   return j[key].get<uint64_t>();
 }
@@ -79,7 +81,7 @@ std::array<uint64_t, 3> get_triple(const nlohmann::json& j, const char* key, con
     throw Error(path + ": " + where + key + ": expected 3 non-negative integers", 1);
   std::array<uint64_t, 3> v;
   for (int a = 0; a < 3; ++a) {
-    if (!j[key][a].is_number_unsigned()) throw Error(path + ": " + where + key + ": expected 3 non-negative integers", 1);
+    if (!is_count(j[key][a])) throw Error(path + ": " + where + key + ": expected 3 non-negative integers", 1);
     v[a] = j[key][a].get<uint64_t>();
   }
   return v;

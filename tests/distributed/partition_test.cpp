@@ -31,16 +31,21 @@ TEST(Partition, EveryBrickInExactlyOneBlockForAnyRankCount) {
       for (uint32_t r = 0; r < n; ++r) cells += p.cell_count(r), most = std::max(most, p.cell_count(r));
       EXPECT_EQ(cells, (dims[0] - 1) * (dims[1] - 1) * (dims[2] - 1));
       // Balanced on cells up to the brick granularity: no block above twice the mean on these grids.
-      if (grid.brick_count() >= 4 * n) EXPECT_LE(double(most), 2.0 * double(cells) / n) << "n " << n;
+      if (grid.brick_count() >= 4 * n) {
+        EXPECT_LE(double(most), 2.0 * double(cells) / n) << "n " << n;
+      }
       // The JSON form parses back to the same blocks (from_json checks coverage on its own).
       const Partition q = Partition::from_json(p.to_json(), "partition.json");
-      for (uint32_t r = 0; r < n; ++r) EXPECT_EQ(q.blocks[r].low, p.blocks[r].low), EXPECT_EQ(q.blocks[r].high, p.blocks[r].high);
+      for (uint32_t r = 0; r < n; ++r) {
+        EXPECT_EQ(q.blocks[r].low, p.blocks[r].low);
+        EXPECT_EQ(q.blocks[r].high, p.blocks[r].high);
+      }
     }
   }
 }
 
 TEST(Partition, TooFewBricksIsAClearError) {
-  const BrickGrid grid(Dims{33, 33, 33}, 32);  // 2x2x2 bricks
+  const BrickGrid grid(Dims{34, 34, 34}, 32);  // 33 cells per axis: 2x2x2 bricks
   EXPECT_NO_THROW(split_bricks(grid, 8));
   try {
     split_bricks(grid, 9);
@@ -74,7 +79,9 @@ TEST(Partition, VisibilityOrderAgreesWithRaysAlongAnyDirection) {
         ASSERT_LT(home, n);
         const Vec3 back = q - d * step(rng);
         for (uint32_t r = 0; r < n; ++r)
-          if (in_block(p, r, back)) EXPECT_LE(position[r], position[home]) << "n " << n << " block " << r << " vs " << home;
+          if (in_block(p, r, back)) {
+            EXPECT_LE(position[r], position[home]) << "n " << n << " block " << r << " vs " << home;
+          }
       }
     }
   }
@@ -107,7 +114,9 @@ TEST(Partition, GhostPartsHoldEveryVoxelReadFromAnotherBrick) {
                 found = true;
             ASSERT_TRUE(found) << "block " << r << " voxel " << v[0] << "," << v[1] << "," << v[2];
           }
-      if (n > 1) EXPECT_GT(needed, 0u);
+      if (n > 1) {
+        EXPECT_GT(needed, 0u);
+      }
       // Parts are thin: at most two voxel planes deep across the face they sit on.
       for (const GhostPart& g : parts) EXPECT_LE(std::min({g.extent[0], g.extent[1], g.extent[2]}), 2u);
     }
