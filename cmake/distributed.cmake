@@ -7,7 +7,7 @@ target_link_libraries(matryoshka_distributed PUBLIC matryoshka_lib MPI::MPI_CXX)
 # The render flags are the CLI's own (tools/render_commands.cpp). --as-needed: the importers'
 # libraries (OpenVDB, HDF5) and the viewer's are not loaded by every rank at start-up.
 add_executable(matryoshka-mpi ${CMAKE_SOURCE_DIR}/tools/mpi/matryoshka_mpi.cpp ${CMAKE_SOURCE_DIR}/tools/render_commands.cpp
-               ${CMAKE_SOURCE_DIR}/tools/json_output.cpp)
+               ${CMAKE_SOURCE_DIR}/tools/json_commands.cpp)
 target_include_directories(matryoshka-mpi PRIVATE ${CMAKE_SOURCE_DIR}/tools)
 target_link_libraries(matryoshka-mpi PRIVATE matryoshka_distributed)
 target_link_options(matryoshka-mpi PRIVATE -Wl,--as-needed)

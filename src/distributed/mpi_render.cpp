@@ -157,6 +157,15 @@ nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_p
   TreeBuildReport report;
   std::vector<char> outgoing;
   std::vector<int> send_counts(w.size, 0), send_offsets(w.size, 0);
+  // The default budget is a share of the node's memory: ranks on one node divide it.
+  if (options.memory_budget == 0) {
+    MPI_Comm node;
+    MPI_Comm_split_type(comm, MPI_COMM_TYPE_SHARED, w.rank, MPI_INFO_NULL, &node);
+    int local = 1;
+    MPI_Comm_size(node, &local);
+    MPI_Comm_free(&node);
+    options.memory_budget = default_memory_budget() / uint64_t(std::max(1, local));
+  }
   collectively(w, [&] {
     options.bricks = fence->owned;
     options.show_progress = options.show_progress && w.rank == 0;

@@ -279,5 +279,35 @@ TEST(MpiRender, APartitionForNRanksRefusesOtherRankCounts) {
   EXPECT_FALSE(std::filesystem::exists(dir.path("x.png")));
 }
 
+// Each rank in its own memory cgroup of M/N, M being what the single-process render of the same
+// scene peaks at (measured here, in a cgroup too): the distributed render fits and draws the same image.
+TEST(MpiRender, UnderAMemoryCapOfMOverNPerRank) {
+  REQUIRE_MPIRUN();
+  std::string why;
+  if (!memory_cap_available(&why)) GTEST_SKIP() << "no memory cgroup: " << why;
+  ScratchDirectory dir;
+  const std::string volume = generate(dir, "noise", "--dims 160 160 160 --brick 16");
+  preprocess(dir, volume, 4);
+  const std::string scene = " --iso 128 --size 128 --view 30,25 --threads 1";
+  drop_page_cache(volume);
+  MemoryCapOptions options;
+  options.stdout_path = dir.path("single.out");
+  options.stderr_path = dir.path("single.err");
+  const MemoryCapResult single = run_with_memory_cap(
+      {MATRYOSHKA_CLI, "render", volume, "--tree", dir.path("noise.tree"), "--iso", "128", "--size", "128", "--view", "30,25", "--threads",
+       "1", "-o", dir.path("single.png")},
+      options);
+  ASSERT_TRUE(single.succeeded()) << bytes_of(dir.path("single.err"));
+  const uint64_t cap = single.peak_bytes / 4;
+  drop_page_cache(volume);
+  const CommandResult r = mpirun(4, "render " + volume + " --trees " + dir.path("p4") + scene + " --memory-cap " +
+                                        std::to_string(cap) + " -o " + dir.path("capped.png"));
+  ASSERT_EQ(r.exit_code, 0) << "single process peak " << single.peak_bytes << ", cap per rank " << cap << "\n" << r.err;
+  EXPECT_NE(r.err.find("cap (cgroup"), std::string::npos) << r.err;
+  EXPECT_EQ(bytes_of(dir.path("capped.png")), bytes_of(dir.path("single.png")));
+  std::printf("single process peak %.1f MiB; each of 4 ranks capped at %.1f MiB\n%s", single.peak_bytes / 1048576.0,
+              cap / 1048576.0, r.err.c_str());
+}
+
 }  // namespace
 }  // namespace matryoshka

@@ -1,5 +1,5 @@
 // print_json and write_json_file (commands.h): the one way commands emit --json, shared by the
-// matryoshka CLI and matryoshka-mpi.
+// matryoshka CLI, matryoshka-mpi and the fuzzed command set (named *_commands.cpp for its glob).
 #include <cstdio>
 
 #include "commands.h"
