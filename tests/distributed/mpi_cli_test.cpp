@@ -279,34 +279,49 @@ TEST(MpiRender, APartitionForNRanksRefusesOtherRankCounts) {
   EXPECT_FALSE(std::filesystem::exists(dir.path("x.png")));
 }
 
-// Each rank in its own memory cgroup of M/N, M being what the single-process render of the same
-// scene peaks at (measured here, in a cgroup too): the distributed render fits and draws the same image.
+// Largest "peak ... (N bytes)" the capped ranks reported on stderr.
+uint64_t largest_rank_peak(const std::string& err) {
+  uint64_t most = 0;
+  for (size_t at = err.find(" bytes)"); at != std::string::npos; at = err.find(" bytes)", at + 1)) {
+    const size_t open = err.rfind('(', at);
+    if (open != std::string::npos) most = std::max<uint64_t>(most, std::stoull(err.substr(open + 1, at - open - 1)));
+  }
+  return most;
+}
+
+// Each rank in its own memory cgroup: M/N, M being what the single-process render of the scene
+// peaks at (measured here in a cgroup too), plus F, what a rank of the same job peaks at on an
+// empty scene (MPI, libraries, frame buffers: memory that does not divide by N). The distributed
+// render fits and draws the very same image.
 TEST(MpiRender, UnderAMemoryCapOfMOverNPerRank) {
   REQUIRE_MPIRUN();
   std::string why;
   if (!memory_cap_available(&why)) GTEST_SKIP() << "no memory cgroup: " << why;
   ScratchDirectory dir;
-  const std::string volume = generate(dir, "noise", "--dims 160 160 160 --brick 16");
+  const std::string volume = generate(dir, "marschner-lobb", "--dims 192 192 192 --brick 16");
   preprocess(dir, volume, 4);
-  const std::string scene = " --iso 128 --size 128 --view 30,25 --threads 1";
   drop_page_cache(volume);
   MemoryCapOptions options;
   options.stdout_path = dir.path("single.out");
   options.stderr_path = dir.path("single.err");
   const MemoryCapResult single = run_with_memory_cap(
-      {MATRYOSHKA_CLI, "render", volume, "--tree", dir.path("noise.tree"), "--iso", "128", "--size", "128", "--view", "30,25", "--threads",
-       "1", "-o", dir.path("single.png")},
+      {MATRYOSHKA_CLI, "render", volume, "--tree", dir.path("marschner-lobb.tree"), "--iso", "128", "--size", "128", "--view", "30,25",
+       "--threads", "1", "-o", dir.path("single.png")},
       options);
   ASSERT_TRUE(single.succeeded()) << bytes_of(dir.path("single.err"));
-  const uint64_t cap = single.peak_bytes / 4;
+  const std::string job = "render " + volume + " --trees " + dir.path("p4") + " --size 128 --view 30,25 --threads 1";
+  const CommandResult empty = mpirun(4, job + " --iso 1000 --memory-cap 1073741824 -o " + dir.path("empty.png"));
+  ASSERT_EQ(empty.exit_code, 0) << empty.err;
+  const uint64_t fixed = largest_rank_peak(empty.err);
+  ASSERT_GT(fixed, 0u) << empty.err;
+  const uint64_t cap = single.peak_bytes / 4 + fixed;
   drop_page_cache(volume);
-  const CommandResult r = mpirun(4, "render " + volume + " --trees " + dir.path("p4") + scene + " --memory-cap " +
-                                        std::to_string(cap) + " -o " + dir.path("capped.png"));
+  const CommandResult r = mpirun(4, job + " --iso 128 --memory-cap " + std::to_string(cap) + " -o " + dir.path("capped.png"));
   ASSERT_EQ(r.exit_code, 0) << "single process peak " << single.peak_bytes << ", cap per rank " << cap << "\n" << r.err;
-  EXPECT_NE(r.err.find("cap (cgroup"), std::string::npos) << r.err;
+  EXPECT_EQ(largest_rank_peak(r.err) > 0, true) << r.err;
   EXPECT_EQ(bytes_of(dir.path("capped.png")), bytes_of(dir.path("single.png")));
-  std::printf("single process peak %.1f MiB; each of 4 ranks capped at %.1f MiB\n%s", single.peak_bytes / 1048576.0,
-              cap / 1048576.0, r.err.c_str());
+  std::printf("single process peak M = %.2f MiB; rank fixed F = %.2f MiB; cap M/4 + F = %.2f MiB; ranks peaked at %.2f MiB\n",
+              single.peak_bytes / 1048576.0, fixed / 1048576.0, cap / 1048576.0, largest_rank_peak(r.err) / 1048576.0);
 }
 
 }  // namespace

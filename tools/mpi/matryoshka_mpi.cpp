@@ -33,8 +33,9 @@ int run_capped(int argc, char** argv, uint64_t cap) {
   MemoryCapOptions options;
   options.limit_bytes = cap;
   const MemoryCapResult r = run_with_memory_cap(child, options);
-  std::fprintf(stderr, "matryoshka-mpi: a rank ran under a %s cap (cgroup %s): peak %s%s\n", human_bytes(cap).c_str(),
-               r.cgroup.c_str(), human_bytes(r.peak_bytes).c_str(), r.oom_killed ? ", OOM-killed" : "");
+  std::fprintf(stderr, "matryoshka-mpi: a rank ran under a %s cap (cgroup %s): peak %s (%llu bytes)%s\n",
+               human_bytes(cap).c_str(), r.cgroup.c_str(), human_bytes(r.peak_bytes).c_str(), (unsigned long long)r.peak_bytes,
+               r.oom_killed ? ", OOM-killed" : "");
   return r.exited ? r.exit_code : 128 + r.signal;
 }
 
