@@ -1,6 +1,7 @@
 // Ghost files: 64-byte header, a table of parts, their voxels; CRC-32 over each (formats/partition.md).
 #include "distributed/ghost_file.h"
 
+#include <cstdint>
 #include <cstring>
 #include <fstream>
 
@@ -113,10 +114,18 @@ std::shared_ptr<BrickFence> read_ghost_file(const std::string& path, uint32_t bl
       throw Error(path + ": parts[" + std::to_string(i) + "]: expected brick " + std::to_string(expected[i].brick) +
                       " and the box the partition gives",
                   1);
+    // Readers index a brick's view from the brick's origin (voxel v at v - origin, strides from
+    // extent), so the view keeps the brick's origin and the part's strides, and `data` points
+    // where the brick's origin voxel would be: every voxel of the part lands on its stored byte.
+    const GhostPart& part = expected[i];
+    const auto c = volume.grid().coords(part.brick);
+    const auto origin = volume.grid().origin(c[0], c[1], c[2]);
+    const uint64_t ex = part.extent[0], ey = part.extent[1];
+    const uint64_t lead = ((part.origin[2] - origin[2]) * ey + (part.origin[1] - origin[1])) * ex + (part.origin[0] - origin[0]);
     BrickView view;
-    view.data = data + offset;
-    view.origin = expected[i].origin;
-    view.extent = expected[i].extent;
+    view.data = reinterpret_cast<const uint8_t*>(reinterpret_cast<uintptr_t>(data + offset) - lead * vs);
+    view.origin = origin;
+    view.extent = part.extent;
     view.keep_alive = bytes;
     fence->ghosts.emplace(expected[i].brick, view);
     offset += expected[i].voxels() * vs;

@@ -20,7 +20,8 @@ void write_ghost_file(const std::string& path, uint32_t block, const Volume& vol
 
 // Reads block r's ghost file, checks it against the partition and the volume (magic, sizes,
 // checksums, exactly the parts ghost_parts() names) and returns the fence that confines `volume`
-// to the block: its own bricks from the file, the ghost parts from memory.
+// to the block: its own bricks from the file, the ghost parts from memory (views indexed as the
+// whole brick would be, BrickFence::ghosts).
 std::shared_ptr<BrickFence> read_ghost_file(const std::string& path, uint32_t block, const Volume& volume,
                                             const Partition& partition);
 

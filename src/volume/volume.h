@@ -35,7 +35,7 @@ inline uint64_t brick_cache_bytes_for(uint64_t memory_bytes) {
 // that central differences read) or is refused, so a rank provably reads only its own bricks.
 struct BrickFence {
   std::vector<uint8_t> owned;                      // per brick index: 1 = read from the file
-  std::unordered_map<uint64_t, BrickView> ghosts;  // part of a brick: origin and extent of that part
+  std::unordered_map<uint64_t, BrickView> ghosts;  // part of a brick, indexed as the brick (ghost_file.cpp)
   std::string owner;                               // for errors, e.g. "rank 3's block"
 };
 
