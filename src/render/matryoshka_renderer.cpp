@@ -1,5 +1,6 @@
 // Matryoshka frame: traversal order -> projection -> binning into screen tiles -> per tile, the
-// cells in order: occlusion test of the bounding box, hull rasterisation, intersection.
+// cells in order: occlusion test of the bounding box, then the box's (pixel, cell) pairs clipped
+// and tested for a root in batches (pixel_batch.h), and the survivors solved and shaded.
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
@@ -175,7 +176,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch.count = 0;
           batch_cells = 0;
         };
-        for (uint32_t part = 0; part < parts; ++part)
+        for (uint32_t part = 0; part < parts; ++part) {
         for (const ProjectedCell& p : tiles[part * tile_count + t]) {
           if (opaque == tile_pixels) {
             ++st.cells_culled;
@@ -211,6 +212,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
                 tag = ~0u;
               }
             }
+        }
         }
         flush();
         opaque_pixels[t] = opaque;
