@@ -11,6 +11,7 @@
 #include <fstream>
 #include <limits>
 #include <mutex>
+#include <type_traits>
 #include <vector>
 
 #include <tbb/enumerable_thread_specific.h>
@@ -387,7 +388,13 @@ void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
       __builtin_prefetch(p + (k2 * sl + 2 * r) * vs);
     }
   };
-  [[maybe_unused]] const __m128i q_low = _mm_set1_epi8(char(uint8_t(iso.low))), q_high = _mm_set1_epi8(char(uint8_t(iso.high)));
+  // The SSE test's isovalue bytes, for u8 only: another type's bounds (-1.1 for a float volume)
+  // do not convert to a byte (UBSan caught it).
+  [[maybe_unused]] __m128i q_low = _mm_setzero_si128(), q_high = _mm_setzero_si128();
+  if constexpr (std::is_same_v<T, uint8_t>) {
+    q_low = _mm_set1_epi8(char(iso.low));
+    q_high = _mm_set1_epi8(char(iso.high));
+  }
   uint64_t tested = 0;
   for (uint64_t k = begin; k < std::min(end, begin + kAhead); ++k) prefetch(k);
   for (uint64_t i = begin; i < end; ++i) {
