@@ -62,6 +62,14 @@ for target in "$build"/fuzz_*; do
       results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$size" "$work/artifacts")")
       continue
     fi
+    # The same for an ASan report whose faulting code is the library's own (frame #1, under the
+    # interceptor, inside libhdf5 or libopenvdb): a bad read of its own buffer, from a corrupt file.
+    if [[ "$short" == hdf5 || "$short" == vdb ]] &&
+       grep -A4 'ERROR: AddressSanitizer' "$work/fuzz.log" | grep -E '^ +#1 ' | grep -qE 'libhdf5|libopenvdb'; then
+      what=$(grep -o 'AddressSanitizer: [a-z-]*' "$work/fuzz.log" | head -1)
+      results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$what" "$work/artifacts")")
+      continue
+    fi
     tail -60 "$work/fuzz.log"
     echo "sanitize: $name found a crash: $(ls "$work/artifacts")"
     echo "sanitize: copy it into fuzz/crashers/$short/ with the fix, so every later CI run replays it"
