@@ -62,10 +62,12 @@ for target in "$build"/fuzz_*; do
       results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$size" "$work/artifacts")")
       continue
     fi
-    # The same for an ASan report whose faulting code is the library's own (frame #1, under the
-    # interceptor, inside libhdf5 or libopenvdb): a bad read of its own buffer, from a corrupt file.
-    if [[ "$short" == hdf5 || "$short" == vdb ]] &&
-       grep -A4 'ERROR: AddressSanitizer' "$work/fuzz.log" | grep -E '^ +#1 ' | grep -qE 'libhdf5|libopenvdb'; then
+    # The same for an ASan report whose faulting code is the library's own: the innermost frame
+    # that is ours or the library's (below libc and the sanitizer's interceptors) is in libhdf5
+    # or libopenvdb, i.e. it went wrong inside a call we made with valid arguments.
+    innermost=$(awk '/ERROR: AddressSanitizer/{f=1} f && /^ +#[0-9]+ /' "$work/fuzz.log" |
+                grep -m1 -E 'matryoshka::|libhdf5|libopenvdb' || true)
+    if [[ "$short" == hdf5 || "$short" == vdb ]] && grep -qE 'libhdf5|libopenvdb' <<<"$innermost"; then
       what=$(grep -o 'AddressSanitizer: [a-z-]*' "$work/fuzz.log" | head -1)
       results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$what" "$work/artifacts")")
       continue
