@@ -65,10 +65,11 @@ for target in "$build"/fuzz_*; do
     # The same for an ASan report whose faulting code is the library's own: the innermost frame
     # that is ours or the library's (below libc and the sanitizer's interceptors) is in libhdf5
     # or libopenvdb, i.e. it went wrong inside a call we made with valid arguments.
-    innermost=$(awk '/ERROR: AddressSanitizer/{f=1} f && /^ +#[0-9]+ /' "$work/fuzz.log" |
+    # (an ASan report, or libFuzzer's stack of a unit past -timeout).
+    innermost=$(awk '/ERROR: AddressSanitizer|ALARM: working on the last Unit/{f=1} f && /^ +#[0-9]+ /' "$work/fuzz.log" |
                 grep -m1 -E 'matryoshka::|libhdf5|libopenvdb' || true)
     if [[ "$short" == hdf5 || "$short" == vdb ]] && grep -qE 'libhdf5|libopenvdb' <<<"$innermost"; then
-      what=$(grep -o 'AddressSanitizer: [a-z-]*' "$work/fuzz.log" | head -1)
+      what=$(grep -o -E 'AddressSanitizer: [a-z-]*|ALARM: working on the last Unit' "$work/fuzz.log" | head -1)
       results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$what" "$work/artifacts")")
       continue
     fi
