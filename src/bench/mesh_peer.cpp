@@ -5,7 +5,6 @@
 
 #include <array>
 #include <cstdio>
-#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <vector>
@@ -13,6 +12,7 @@
 #include "core/disk_space.h"
 #include "core/error.h"
 #include "volume/volume.h"
+#include "volume/volume_region.h"
 
 namespace matryoshka {
 
@@ -59,25 +59,26 @@ std::string write_raw_for_peer(const Volume& volume, const std::string& volume_p
   if (fs::exists(out, ec) && fs::file_size(out, ec) == bytes && fs::last_write_time(out, ec) > fs::last_write_time(volume_path, ec))
     return out.string();
   require_disk_space(out.string(), bytes, "the raw copy for the mesh peer");
-  // Row by row through the bricks (x fastest, as the peer reads it).
-  std::vector<uint8_t> row(d[0] * (u8 ? 1 : 4));
+  // A z slice at a time through read_region (x fastest, as the peer reads it).
+  const uint64_t slice_voxels = d[0] * d[1];
+  std::vector<uint8_t> native(slice_voxels * voxel_size(volume.type()));
+  std::vector<float> f32(u8 ? 0 : slice_voxels);
   const std::string partial = out.string() + ".partial";
   {
     std::ofstream f(partial, std::ios::binary | std::ios::trunc);
     if (!f) throw Error("cannot write " + partial);
-    for (uint64_t z = 0; z < d[2]; ++z)
-      for (uint64_t y = 0; y < d[1]; ++y) {
-        for (uint64_t x = 0; x < d[0]; ++x) {
-          const double v = volume.voxel(x, y, z);
-          if (u8) {
-            row[x] = uint8_t(v);
-          } else {
-            const float f32 = float(v);
-            std::memcpy(row.data() + 4 * x, &f32, 4);
-          }
-        }
-        f.write(reinterpret_cast<const char*>(row.data()), std::streamsize(row.size()));
+    for (uint64_t z = 0; z < d[2]; ++z) {
+      read_region(volume, VoxelBox{{0, 0, z}, {d[0], d[1], z + 1}}, native.data());
+      if (u8) {
+        f.write(reinterpret_cast<const char*>(native.data()), std::streamsize(slice_voxels));
+        continue;
       }
+      dispatch_voxel_type(volume.type(), [&](auto tag) {
+        const auto* v = reinterpret_cast<const decltype(tag)*>(native.data());
+        for (uint64_t k = 0; k < slice_voxels; ++k) f32[k] = float(v[k]);
+      });
+      f.write(reinterpret_cast<const char*>(f32.data()), std::streamsize(4 * slice_voxels));
+    }
     if (!f.flush()) throw Error("cannot write " + partial);
   }
   fs::rename(partial, out);
