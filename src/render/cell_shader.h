@@ -4,9 +4,12 @@
 // Matryoshka, reference and ray-casting renderers differ only in which cells they hand to it.
 #pragma once
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
+#include <type_traits>
 #include <vector>
 
 #include "render/camera.h"
@@ -69,6 +72,8 @@ class CellShader {
     light_ = -camera.world_dir;
     // The march step is given in cell widths; convert to ray-parameter units.
     march_step_ = scene.march_step / std::max(1e-300, length(camera.dir));
+    const double n = scene.shading.shininess;
+    whole_shininess_ = n >= 0 && n <= 1024 && n == std::floor(n);
   }
 
   // Reads the cell's corners; returns the surfaces of `candidates` whose isovalue the cell spans.
@@ -95,6 +100,13 @@ class CellShader {
     }
     return active;
   }
+
+  // Cache hints for the voxels load() (the cell's corners: 2 rows of 2 slices) and the gradients
+  // (the 4x4x4 block around it) will read: cells reach a tile in layer order, which is scattered
+  // in memory, so without them every cell waits for its voxels. Raw bricks only (a compressed
+  // brick is decoded on demand anyway); nothing is read, so a wrong guess costs only bandwidth.
+  void prefetch_corners(uint32_t x, uint32_t y, uint32_t z) const { prefetch_rows(x, y, z, 0, 2); }
+  void prefetch_gradient_block(const uint32_t cell[3]) const { prefetch_rows(cell[0], cell[1], cell[2], -1, 3); }
 
   // What load() computed for a cell, kept so the cell can be made current again without reading
   // its voxels (pixel batches shade cells after the next ones were loaded).
@@ -164,7 +176,7 @@ class CellShader {
         const Vec3 world = normalize(multiply(g, inverse_spacing_));
         const double ndotl = std::fabs(dot(world, light_));
         shade = float(scene_.shading.ambient + scene_.shading.diffuse * ndotl);
-        specular = float(scene_.shading.specular * std::pow(ndotl, scene_.shading.shininess));
+        specular = float(scene_.shading.specular * specular_power(ndotl));
       }
       const float alpha = surface.opacity * (1 - rgba[3]);
       for (int c = 0; c < 3; ++c) rgba[c] += alpha * std::min(1.0f, surface.color[c] * shade + specular);
@@ -174,15 +186,48 @@ class CellShader {
     }
   }
 
+  // ndotl^shininess; a whole exponent (the default 40) by squaring, a tenth of pow's time and
+  // within a few ulps of it, far below the float the shade is stored in.
+  double specular_power(double x) const {
+    if (!whole_shininess_) return std::pow(x, scene_.shading.shininess);
+    double result = 1;
+    for (uint32_t e = uint32_t(scene_.shading.shininess); e; e >>= 1, x *= x)
+      if (e & 1) result *= x;
+    return result;
+  }
+
   const Dims& cells() const { return cells_; }
   const Trilinear& field() const { return trilinear_; }
   const uint32_t* cell() const { return cell_; }
 
  private:
+  // Prefetches rows [from, to) of slices [from, to) around the cell's corner (x, y, z), clamped to
+  // its brick, each row from voxel x - 1 to x + 2.
+  void prefetch_rows(uint32_t x, uint32_t y, uint32_t z, int from, int to) const {
+    const Volume& v = accessor_.volume();
+    const BrickGrid& g = v.grid();
+    const uint64_t bx = g.brick_of(0, x), by = g.brick_of(1, y), bz = g.brick_of(2, z);
+    const uint8_t* base = v.raw_brick_address(g.index(bx, by, bz));
+    if (!base) return;
+    const std::array<uint32_t, 3> e = g.extent(bx, by, bz);
+    const int64_t lx = int64_t(x - (bx << g.shift)), ly = int64_t(y - (by << g.shift)), lz = int64_t(z - (bz << g.shift));
+    const int64_t x0 = std::max<int64_t>(0, lx - 1), x1 = std::min<int64_t>(int64_t(e[0]) - 1, lx + 2);
+    const uint64_t row = uint64_t(e[0]) * sizeof(T), slice = row * e[1];
+    for (int64_t k = std::max<int64_t>(0, lz + from); k < std::min<int64_t>(int64_t(e[2]), lz + to); ++k)
+      for (int64_t j = std::max<int64_t>(0, ly + from); j < std::min<int64_t>(int64_t(e[1]), ly + to); ++j) {
+        const uint8_t* r = base + uint64_t(k) * slice + uint64_t(j) * row;
+        __builtin_prefetch(r + uint64_t(x0) * sizeof(T));
+        __builtin_prefetch(r + uint64_t(x1) * sizeof(T) + sizeof(T) - 1);
+      }
+  }
+
   // Central differences at the 8 corners (one-sided at the volume's faces), in index units, from
   // the 4x4x4 voxels around the cell: one brick lookup when the block lies in one brick.
   void compute_gradients() {
-    double block[4][4][4];
+    // Integer voxels are differenced as integers (exact, as the doubles' difference is) and only
+    // the 24 differences are converted: a quarter of the conversions, and the loads vectorise.
+    using Value = std::conditional_t<std::is_integral_v<T>, int32_t, double>;
+    Value block[4][4][4];
     const int64_t x0 = int64_t(cell_[0]) - 1, y0 = int64_t(cell_[1]) - 1, z0 = int64_t(cell_[2]) - 1;
     const BrickView& b = accessor_.brick_of_cell(cell_[0], cell_[1], cell_[2]);
     const int64_t lx = x0 - int64_t(b.origin[0]), ly = y0 - int64_t(b.origin[1]), lz = z0 - int64_t(b.origin[2]);
@@ -191,8 +236,11 @@ class CellShader {
       const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
       const T* p = reinterpret_cast<const T*>(b.data) + uint64_t(lz) * slice + uint64_t(ly) * row + uint64_t(lx);
       for (int k = 0; k < 4; ++k)
-        for (int j = 0; j < 4; ++j)
-          for (int i = 0; i < 4; ++i) block[k][j][i] = double(p[k * slice + j * row + i]);
+        for (int j = 0; j < 4; ++j) {
+          T v[4];  // one load per row (the compiler widens the 4 values together)
+          std::memcpy(v, p + k * slice + j * row, sizeof v);
+          for (int i = 0; i < 4; ++i) block[k][j][i] = Value(v[i]);
+        }
     } else {
       // The block straddles bricks (a quarter of the cells, with 32-voxel bricks) or the volume's
       // faces: per axis, each of the 4 coordinates (clamped onto the volume) has its brick and
@@ -220,7 +268,7 @@ class CellShader {
               row = view.extent[0];
               slice = uint64_t(view.extent[0]) * view.extent[1];
             }
-            block[k][j][i] = double(data[local[2][k] * slice + local[1][j] * row + local[0][i]]);
+            block[k][j][i] = Value(data[local[2][k] * slice + local[1][j] * row + local[0][i]]);
           }
         }
     }
@@ -232,9 +280,9 @@ class CellShader {
       // arithmetic with span 2.
       for (int k = 0; k < 8; ++k) {
         const int bx = (k & 1) + 1, by = ((k >> 1) & 1) + 1, bz = (k >> 2) + 1;
-        corner_gradient_[k] = {(block[bz][by][bx + 1] - block[bz][by][bx - 1]) / 2.0,
-                               (block[bz][by + 1][bx] - block[bz][by - 1][bx]) / 2.0,
-                               (block[bz + 1][by][bx] - block[bz - 1][by][bx]) / 2.0};
+        corner_gradient_[k] = {double(block[bz][by][bx + 1] - block[bz][by][bx - 1]) / 2.0,
+                               double(block[bz][by + 1][bx] - block[bz][by - 1][bx]) / 2.0,
+                               double(block[bz + 1][by][bx] - block[bz - 1][by][bx]) / 2.0};
       }
       gradients_ready_ = true;
       return;
@@ -252,9 +300,9 @@ class CellShader {
         span[a] = double(hi[a] - lo[a]);
       }
       const int bx = dx + 1, by = dy + 1, bz = dz + 1;
-      corner_gradient_[k] = {span[0] > 0 ? (block[bz][by][hi[0]] - block[bz][by][lo[0]]) / span[0] : 0.0,
-                             span[1] > 0 ? (block[bz][hi[1]][bx] - block[bz][lo[1]][bx]) / span[1] : 0.0,
-                             span[2] > 0 ? (block[hi[2]][by][bx] - block[lo[2]][by][bx]) / span[2] : 0.0};
+      corner_gradient_[k] = {span[0] > 0 ? double(block[bz][by][hi[0]] - block[bz][by][lo[0]]) / span[0] : 0.0,
+                             span[1] > 0 ? double(block[bz][hi[1]][bx] - block[bz][lo[1]][bx]) / span[1] : 0.0,
+                             span[2] > 0 ? double(block[hi[2]][by][bx] - block[lo[2]][by][bx]) / span[2] : 0.0};
     }
     gradients_ready_ = true;
   }
@@ -291,6 +339,7 @@ class CellShader {
   double march_step_ = 0.25;
   Vec3 corner_gradient_[8];
   bool gradients_ready_ = false;
+  bool whole_shininess_ = false;
 };
 
 }  // namespace matryoshka

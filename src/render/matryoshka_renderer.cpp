@@ -3,10 +3,12 @@
 // and tested for a root in batches (pixel_batch.h), and the survivors solved and shaded.
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
+#include <tbb/task_group.h>
 #include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cmath>
 #include <limits>
 
@@ -27,6 +29,9 @@ static_assert(kTile == 32);
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
+// How many cells of a tile's list ahead the corner voxels are requested (a visited cell takes
+// about 100 ns, a trip to memory about as long).
+constexpr size_t kPrefetchAhead = 16;
 
 }  // namespace
 
@@ -91,10 +96,14 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     const int32_t x0 = int32_t(t % tiles_x) * kTile, y0 = int32_t(t / tiles_x) * kTile;
     return TileRect{x0, y0, std::min<int32_t>(x0 + kTile, camera.width) - 1, std::min<int32_t>(y0 + kTile, camera.height) - 1};
   };
-  auto all_opaque = [&](int32_t i0, int32_t i1, int32_t j0, int32_t j1) {
+  // On the tiles' opaque bits, which a chunk being drawn meanwhile sets (relaxed atomics: a bit
+  // read before it is set only makes the caller more conservative).
+  auto all_opaque = [&](uint64_t t, const TileRect& r, int32_t i0, int32_t i1, int32_t j0, int32_t j1) {
+    const uint32_t width = uint32_t(i1 - i0 + 1);
+    const uint32_t span = (width >= 32 ? ~0u : ((1u << width) - 1)) << (i0 - r.x0);
     for (int32_t j = j0; j <= j1; ++j)
-      for (int32_t i = i0; i <= i1; ++i)
-        if (image.pixel(i, j)[3] < scene.opaque_threshold) return false;
+      if ((std::atomic_ref<uint32_t>(opaque_rows[t * kTile + uint32_t(j - r.y0)]).load(std::memory_order_relaxed) & span) != span)
+        return false;
     return true;
   };
   // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
@@ -123,7 +132,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           ++no_pixel;
           continue;
         }
-        const ProjectedCell p{v, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
+        const ProjectedCell p{c, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
                               int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
         for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
           for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
@@ -133,12 +142,14 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
       using T = decltype(tag);
+      // One shader per thread, not per tile: its brick cache stays warm and is set up once.
+      tbb::enumerable_thread_specific<CellShader<T>> shaders([&] { return CellShader<T>(volume, camera, scene); });
       tbb::parallel_for(uint64_t(0), tile_count, [&](uint64_t t) {
         bool empty = true;
         for (uint32_t part = 0; part < parts && empty; ++part) empty = tiles[part * tile_count + t].empty();
         if (empty) return;
         FrameStats& st = local_stats.local();
-        CellShader<T> shader(volume, camera, scene);
+        CellShader<T>& shader = shaders.local();
         const TileRect r = tile_rect(t);
         uint32_t opaque = opaque_pixels[t];
         uint32_t* rows = opaque_rows.data() + t * kTile;  // bit i of row j: pixel (x0 + i, y0 + j) is opaque
@@ -155,12 +166,21 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           if (batch.count == 0) return;
           const int meeting = test_pixel_batch(batch_frame, batch);
           st.pixels_intersected += meeting;
+          // The cells left to shade will read their gradient blocks: ask for them all first.
+          if (scene.shading.enabled)
+            for (int k = 0, last = -1; meeting && k < batch.count; ++k)
+              if (batch.candidates[k] && int(batch.tag[k]) != last) {
+                last = int(batch.tag[k]);
+                shader.prefetch_gradient_block(loaded_cells[last].cell);
+              }
           uint32_t loaded = ~0u;
           for (int k = 0; meeting && k < batch.count; ++k) {
             if (!batch.candidates[k]) continue;
             const int32_t i = batch.i[k], j = batch.j[k];
+            // Opaque since the pair was added (an earlier pair of the batch): the tile's bits say
+            // so exactly as the pixel's alpha would, without a trip to the frame buffer.
+            if ((rows[j - r.y0] >> (i - r.x0)) & 1) continue;
             float* rgba = image.pixel(i, j);
-            if (rgba[3] >= scene.opaque_threshold) continue;
             if (batch.tag[k] != loaded) {
               loaded = batch.tag[k];
               shader.restore(loaded_cells[loaded]);
@@ -169,7 +189,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             shader.shade_segment(uint32_t(batch.candidates[k]), batch.t0[k], {batch.ex[k], batch.ey[k], batch.ez[k]},
                                  batch.length[k], rgba, depth, st);
             if (rgba[3] >= scene.opaque_threshold) {
-              rows[j - r.y0] |= 1u << (i - r.x0);
+              std::atomic_ref<uint32_t>(rows[j - r.y0]).store(rows[j - r.y0] | 1u << (i - r.x0), std::memory_order_relaxed);
               ++opaque;
             }
           }
@@ -177,7 +197,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch_cells = 0;
         };
         for (uint32_t part = 0; part < parts; ++part) {
-        for (const ProjectedCell& p : tiles[part * tile_count + t]) {
+        const std::vector<ProjectedCell>& list = tiles[part * tile_count + t];
+        for (size_t n = 0; n < list.size(); ++n) {
+          const ProjectedCell& p = list[n];
+          if (n + kPrefetchAhead < list.size()) {
+            const CellVisit& ahead = list[n + kPrefetchAhead].cell;
+            shader.prefetch_corners(ahead.x, ahead.y, ahead.z);
+          }
           if (opaque == tile_pixels) {
             ++st.cells_culled;
             continue;
@@ -192,7 +218,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             ++st.cells_culled;
             continue;
           }
-          const CellVisit& c = chunk[p.visit];
+          const CellVisit& c = p.cell;
           ++st.cells_visited;
           const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
           if (!active) continue;
@@ -215,23 +241,52 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         }
         }
         flush();
-        opaque_pixels[t] = opaque;
+        std::atomic_ref<uint32_t>(opaque_pixels[t]).store(opaque, std::memory_order_relaxed);
       });
     });
     chunk.clear();
   };
   uint64_t drawn = 0;  // visits rendered so far this frame
+  // The traversal is serial: without prefetching, a full chunk is drawn by a task while this
+  // thread traverses the next one (which the tile loop cannot start before), and the first
+  // chunks are small so that little of the traversal runs with nothing drawn beside it.
+  tbb::task_group drawing;
+  bool drawing_ready = false;  // a task is drawing `ready`
+  struct WaitOnExit {          // an exception from the traversal must not leave the task running
+    tbb::task_group& group;
+    bool& active;
+    ~WaitOnExit() {
+      if (!active) return;
+      try {
+        group.wait();
+      } catch (...) {
+      }
+    }
+  } wait_on_exit{drawing, drawing_ready};
+  auto finish_drawing = [&] {
+    if (!drawing_ready) return;
+    drawing_ready = false;
+    drawing.wait();  // rethrows what the draw threw
+  };
+  const size_t full_chunk = std::max<size_t>(1, workspace.chunk_visits);
+  size_t chunk_limit = prefetch ? full_chunk : std::min<size_t>(full_chunk, 4096);
   // Draws everything pending, in traversal order.
   auto draw_pending = [&] {
+    finish_drawing();
     drawn += ready.size() + order.size();
     draw(ready);
     draw(order);
   };
-  // A full chunk: without prefetching it is drawn at once; with it, its bricks are requested and
-  // the previous chunk is drawn while the kernel reads them.
+  // A full chunk: without prefetching it is drawn by a task; with it, its bricks are requested
+  // and the previous chunk is drawn while the kernel reads them.
   auto chunk_full = [&] {
     if (!prefetch) {
-      draw_pending();
+      finish_drawing();  // the task has drawn and emptied `ready`
+      drawn += order.size();
+      std::swap(ready, order);
+      drawing_ready = true;
+      drawing.run([&] { draw(ready); });
+      chunk_limit = std::min(full_chunk, 2 * chunk_limit);
       return;
     }
     uint64_t last = ~0ull;
@@ -266,8 +321,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
         const uint64_t t = uint64_t(ty) * tiles_x + tx;
         const TileRect r = tile_rect(t);
-        if (opaque_pixels[t] == r.pixels()) continue;
-        if (!all_opaque(std::max(i0, r.x0), std::min(i1, r.x1), std::max(j0, r.y0), std::min(j1, r.y1))) return false;
+        if (std::atomic_ref<uint32_t>(opaque_pixels[t]).load(std::memory_order_relaxed) == r.pixels()) continue;
+        if (!all_opaque(t, r, std::max(i0, r.x0), std::min(i1, r.x1), std::max(j0, r.y0), std::min(j1, r.y1))) return false;
       }
     return true;
   };
@@ -280,7 +335,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // fails and enough is pending, draw it and test again. Drawing early costs a tile pass, so
     // the pending amount that justifies it grows with what has been drawn (a few passes a frame).
     bool covered = box_is_covered(box);
-    if (!covered && ready.size() + order.size() >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
+    const size_t pending = order.size() + (drawing_ready ? 0 : ready.size());  // a drawing task owns `ready`
+    if (!covered && pending >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
       draw_pending();
       covered = box_is_covered(box);
     }
@@ -293,7 +349,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       camera.dir,
       [&](std::span<const CellVisit> batch) {
         order.insert(order.end(), batch.begin(), batch.end());
-        if (order.size() >= std::max<size_t>(1, workspace.chunk_visits)) chunk_full();
+        if (order.size() >= chunk_limit) chunk_full();
       },
       enter_layer);
   draw_pending();

@@ -16,7 +16,7 @@ namespace matryoshka {
 // Matryoshka: the layers' front-to-back cell order, each cell projected (one hull per frame),
 // culled against the opacity buffer, rasterised and intersected.
 struct ProjectedCell {
-  uint32_t visit;          // index into the traversal order
+  CellVisit cell;          // a copy, so a tile reads its list front to back and not the chunk at random
   int32_t i0, i1, j0, j1;  // pixel centres in the cell's projected bounding box (inclusive)
 };
 // Buffers a session keeps between frames so a frame allocates nothing.
