@@ -185,7 +185,8 @@ TEST(Render, ImageIsIdenticalForOneAndTwoThreads) {
 }
 
 // The traversal drawn in chunks of a few hundred visits, with the bricks of each chunk prefetched
-// while the one before is drawn, gives the same bytes as one chunk for the whole frame.
+// while the one before is drawn, or each chunk drawn by a task while the next is traversed, gives
+// the same bytes as one chunk for the whole frame.
 TEST(Render, ChunkedAndPrefetchedFramesEqualOneChunk) {
   ScratchDirectory dir;
   const std::string volume = make_volume(dir, "n", Field::noise, {48, 44, 40});
@@ -198,12 +199,70 @@ TEST(Render, ChunkedAndPrefetchedFramesEqualOneChunk) {
     whole.workspace().prefetch_next_frame = false;
     chunked.workspace().chunk_visits = 333;
     chunked.workspace().prefetch_next_frame = true;
-    const FrameResult a = whole.render(camera), b = chunked.render(camera);
+    // Without prefetching, each chunk is drawn by a task while the next is traversed.
+    RenderSession overlapped(scene);
+    overlapped.workspace().chunk_visits = 333;
+    overlapped.workspace().prefetch_next_frame = false;
+    const FrameResult a = whole.render(camera), b = chunked.render(camera), c = overlapped.render(camera);
     EXPECT_TRUE(b.stats.prefetched);
     EXPECT_FALSE(a.stats.prefetched);
+    EXPECT_FALSE(c.stats.prefetched);
     EXPECT_GT(b.stats.cells_visited, 3000u) << "enough visits for many chunks";
     EXPECT_EQ(a.image.rgba, b.image.rgba);
     EXPECT_EQ(a.image.depth, b.image.depth);
+    EXPECT_EQ(a.image.rgba, c.image.rgba);
+    EXPECT_EQ(a.image.depth, c.image.depth);
+  }
+}
+
+// A brick found corrupt while a chunk is drawn (by the task that draws one chunk while the next is
+// traversed) ends the frame with the volume's error naming the brick, every time: no crash, no
+// hang, and the session renders the same error again rather than a partial image.
+TEST(Render, CorruptBrickMetWhileDrawingIsTheVolumesError) {
+  ScratchDirectory dir;
+  GenerateOptions g;
+  g.field = Field::noise;
+  g.dims = {48, 44, 40};
+  g.brick_edge = 16;
+  const std::string path = dir.path("n.vol");
+  generate_volume(path, g);
+  {
+    // The normal tree answers from its own entries, so the query reads no voxels: the renderer
+    // is the first to read the brick.
+    const Volume volume(path);
+    TreeBuildOptions o;
+    o.variant = TreeVariant::normal;
+    build_tree(volume, dir.path("n.tree"), o);
+  }
+  uint64_t offset = 0, bytes = 0;
+  {
+    const Volume volume(path);
+    const BrickEntry e = volume.brick_entry(volume.grid().index(1, 1, 1));  // the middle of the volume
+    offset = e.offset;
+    bytes = e.stored_bytes;
+  }
+  std::FILE* f = std::fopen(path.c_str(), "r+b");
+  ASSERT_TRUE(f);
+  std::fseek(f, long(offset + bytes / 2), SEEK_SET);
+  const int c = std::fgetc(f);
+  std::fseek(f, long(offset + bytes / 2), SEEK_SET);
+  std::fputc(c ^ 0x5a, f);
+  std::fclose(f);
+  Scene scene;
+  scene.volume_path = path;
+  scene.tree_path = dir.path("n.tree");
+  scene.surfaces = {parse_surface("128")};
+  RenderSession session(scene);
+  session.workspace().chunk_visits = 64;  // many chunks, each drawn by a task
+  session.workspace().prefetch_next_frame = false;
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    try {
+      session.render(views(64)[attempt]);
+      ADD_FAILURE() << "a frame over a corrupt brick rendered";
+    } catch (const FormatError& e) {
+      EXPECT_NE(std::string(e.what()).find("crc"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+    }
   }
 }
 
