@@ -57,7 +57,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
   const Vec3 sx = camera.screen_x, sy = camera.screen_y;
   const uint32_t tiles_x = (camera.width + kTile - 1) / kTile, tiles_y = (camera.height + kTile - 1) / kTile;
-  std::vector<std::vector<ProjectedCell>>& tiles = workspace.tiles;
   // Opaque pixels per tile, carried from chunk to chunk.
   std::vector<uint32_t>& opaque_pixels = workspace.opaque;
   opaque_pixels.assign(uint64_t(tiles_x) * tiles_y, 0);
@@ -76,6 +75,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const size_t chunk_room = std::max<size_t>(1, workspace.chunk_visits) + 16384;  // a chunk plus one traversal batch
   reserve_in_huge_pages(order, chunk_room);
   reserve_in_huge_pages(ready, chunk_room);
+  // The binning buffers at the size of the largest chunk this frame can have (no regrowth as the
+  // chunks grow), a cell mostly in one tile.
+  const uint64_t binning_room = std::min<uint64_t>(chunk_room, layers.entries_from(0) + 16384);
   // Prefetching (madvise WILLNEED on the bricks of the next chunk while this one is drawn) pays
   // when the volume is not in memory; it costs a system call per brick when it is. The query that
   // filled the layers has just read those bricks, so it starts off and runs only after a frame
@@ -111,17 +113,27 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
   auto draw = [&](std::vector<CellVisit>& chunk) {
     if (chunk.empty()) return;
-    // Binning in parallel: part k of the chunk fills its own tile lists, and a tile takes the
-    // parts' lists in part order, which is the chunk's order.
+    // Binning, a counting sort in parallel parts: part k projects its share of the chunk and
+    // counts its cells per tile; then each part writes its cells into one array where a tile's
+    // cells lie together, the parts in part order, which is the chunk's order. One array reserved
+    // at full size, rather than a growing list per tile, costs no reallocation or page faults.
     const uint64_t tile_count = uint64_t(tiles_x) * tiles_y;
     const uint32_t parts = uint32_t(std::clamp<uint64_t>(chunk.size() / 4096, 1, uint64_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
-    if (tiles.size() < parts * tile_count) tiles.resize(parts * tile_count);
+    std::vector<ProjectedCell>& binned = workspace.binned;
+    std::vector<uint64_t>& tile_start = workspace.tile_start;
+    std::vector<uint64_t>& cursor = workspace.part_cursor;  // counts first, then write positions
+    std::vector<std::array<int32_t, 4>>& bounds = workspace.bounds;
+    reserve_in_huge_pages(bounds, binning_room);
+    bounds.resize(chunk.size());
+    cursor.assign(uint64_t(parts) * tile_count, 0);
+    auto part_range = [&](uint32_t part) {
+      return std::pair<size_t, size_t>{chunk.size() * part / parts, chunk.size() * (part + 1) / parts};
+    };
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
-      std::vector<ProjectedCell>* lists = tiles.data() + part * tile_count;
-      for (uint64_t t = 0; t < tile_count; ++t) lists[t].clear();
+      uint64_t* counts = cursor.data() + uint64_t(part) * tile_count;
       uint64_t no_pixel = 0;
-      const uint32_t begin = uint32_t(chunk.size() * part / parts), end = uint32_t(chunk.size() * (part + 1) / parts);
-      for (uint32_t v = begin; v < end; ++v) {
+      const auto [begin, end] = part_range(part);
+      for (size_t v = begin; v < end; ++v) {
         const CellVisit& c = chunk[v];
         const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
         const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
@@ -130,24 +142,52 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
         if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
           ++no_pixel;
+          bounds[v] = {1, 0, 1, 0};
           continue;
         }
-        const ProjectedCell p{c, int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
-                              int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
-        for (uint32_t ty = uint32_t(p.j0) / kTile; ty <= uint32_t(p.j1) / kTile; ++ty)
-          for (uint32_t tx = uint32_t(p.i0) / kTile; tx <= uint32_t(p.i1) / kTile; ++tx)
-            lists[uint64_t(ty) * tiles_x + tx].push_back(p);
+        const std::array<int32_t, 4> box{int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
+                                         int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
+        bounds[v] = box;
+        for (uint32_t ty = uint32_t(box[2]) / kTile; ty <= uint32_t(box[3]) / kTile; ++ty)
+          for (uint32_t tx = uint32_t(box[0]) / kTile; tx <= uint32_t(box[1]) / kTile; ++tx) ++counts[uint64_t(ty) * tiles_x + tx];
       }
       local_stats.local().cells_no_pixel += no_pixel;
+    });
+    tile_start.resize(tile_count + 1);
+    uint64_t total_entries = 0;
+    for (uint64_t t = 0; t < tile_count; ++t) {
+      tile_start[t] = total_entries;
+      for (uint32_t part = 0; part < parts; ++part) {
+        uint64_t& slot = cursor[uint64_t(part) * tile_count + t];
+        const uint64_t n = slot;
+        slot = total_entries;
+        total_entries += n;
+      }
+    }
+    tile_start[tile_count] = total_entries;
+    if (binned.capacity() < total_entries) {
+      binned = {};  // no copy of the old contents
+      reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries, binning_room + binning_room / 4));
+    }
+    binned.resize(total_entries);
+    tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
+      uint64_t* next = cursor.data() + uint64_t(part) * tile_count;
+      const auto [begin, end] = part_range(part);
+      for (size_t v = begin; v < end; ++v) {
+        const std::array<int32_t, 4>& box = bounds[v];
+        if (box[0] > box[1]) continue;
+        const ProjectedCell p{chunk[v], box[0], box[1], box[2], box[3]};
+        for (uint32_t ty = uint32_t(box[2]) / kTile; ty <= uint32_t(box[3]) / kTile; ++ty)
+          for (uint32_t tx = uint32_t(box[0]) / kTile; tx <= uint32_t(box[1]) / kTile; ++tx)
+            binned[next[uint64_t(ty) * tiles_x + tx]++] = p;
+      }
     });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
       using T = decltype(tag);
       // One shader per thread, not per tile: its brick cache stays warm and is set up once.
       tbb::enumerable_thread_specific<CellShader<T>> shaders([&] { return CellShader<T>(volume, camera, scene); });
       tbb::parallel_for(uint64_t(0), tile_count, [&](uint64_t t) {
-        bool empty = true;
-        for (uint32_t part = 0; part < parts && empty; ++part) empty = tiles[part * tile_count + t].empty();
-        if (empty) return;
+        if (tile_start[t] == tile_start[t + 1]) return;
         FrameStats& st = local_stats.local();
         CellShader<T>& shader = shaders.local();
         const TileRect r = tile_rect(t);
@@ -196,12 +236,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch.count = 0;
           batch_cells = 0;
         };
-        for (uint32_t part = 0; part < parts; ++part) {
-        const std::vector<ProjectedCell>& list = tiles[part * tile_count + t];
-        for (size_t n = 0; n < list.size(); ++n) {
-          const ProjectedCell& p = list[n];
-          if (n + kPrefetchAhead < list.size()) {
-            const CellVisit& ahead = list[n + kPrefetchAhead].cell;
+        const uint64_t list_end = tile_start[t + 1];
+        for (uint64_t n = tile_start[t]; n < list_end; ++n) {
+          const ProjectedCell& p = binned[n];
+          if (n + kPrefetchAhead < list_end) {
+            const CellVisit& ahead = binned[n + kPrefetchAhead].cell;
             shader.prefetch_corners(ahead.x, ahead.y, ahead.z);
           }
           if (opaque == tile_pixels) {
@@ -238,7 +277,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
                 tag = ~0u;
               }
             }
-        }
         }
         flush();
         std::atomic_ref<uint32_t>(opaque_pixels[t]).store(opaque, std::memory_order_relaxed);

@@ -2,6 +2,7 @@
 // in parallel over screen tiles, and give the same image for any thread count.
 #pragma once
 #include <cstdint>
+#include <array>
 #include <vector>
 
 #include "layers/matryoshka_layers.h"
@@ -22,7 +23,10 @@ struct ProjectedCell {
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
   std::vector<CellVisit> order;                   // one chunk of the traversal
-  std::vector<std::vector<ProjectedCell>> tiles;  // that chunk's cells per (binning part, screen tile)
+  std::vector<ProjectedCell> binned;              // that chunk's cells by screen tile (a counting sort)
+  std::vector<uint64_t> tile_start;               // tile t's cells: binned[tile_start[t], tile_start[t + 1])
+  std::vector<uint64_t> part_cursor;              // per (binning part, tile): the next slot of binned
+  std::vector<std::array<int32_t, 4>> bounds;     // per visit of the chunk: its pixel box (i0 > i1: none)
   std::vector<uint32_t> opaque;                   // opaque pixels per tile so far
   std::vector<uint32_t> opaque_rows;              // the same pixels as bits, one word per tile row
   std::vector<CellVisit> ready;                   // the previous chunk, drawn while `order`'s bricks load
