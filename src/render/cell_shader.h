@@ -76,31 +76,6 @@ class CellShader {
     whole_shininess_ = n >= 0 && n <= 1024 && n == std::floor(n);
   }
 
-  // Reads the cell's corners; returns the surfaces of `candidates` whose isovalue the cell spans.
-  uint32_t load(uint32_t x, uint32_t y, uint32_t z, uint32_t candidates) {
-    cell_[0] = x;
-    cell_[1] = y;
-    cell_[2] = z;
-    const BrickView& b = accessor_.brick_of_cell(x, y, z);
-    const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
-    const T* p = reinterpret_cast<const T*>(b.data) + (z - b.origin[2]) * slice + (y - b.origin[1]) * row + (x - b.origin[0]);
-    double mn = std::numeric_limits<double>::infinity(), mx = -mn;
-    for (int k = 0; k < 8; ++k) {
-      corner_[k] = double(p[(k & 1) + ((k >> 1) & 1) * row + (k >> 2) * slice]);
-      mn = std::min(mn, corner_[k]);
-      mx = std::max(mx, corner_[k]);
-    }
-    gradients_ready_ = false;
-    trilinear_ = Trilinear::from_corners(corner_);
-    uint32_t active = 0;
-    for (uint32_t m = candidates; m; m &= m - 1) {
-      const int s = __builtin_ctz(m);
-      const double q = scene_.surfaces[s].isovalue;
-      if (mn <= q && q <= mx) active |= 1u << s;
-    }
-    return active;
-  }
-
   // Cache hints for the voxels load() (the cell's corners: 2 rows of 2 slices) and the gradients
   // (the 4x4x4 block around it) will read: cells reach a tile in layer order, which is scattered
   // in memory, so without them every cell waits for its voxels. Raw bricks only (a compressed
@@ -108,17 +83,48 @@ class CellShader {
   void prefetch_corners(uint32_t x, uint32_t y, uint32_t z) const { prefetch_rows(x, y, z, 0, 2); }
   void prefetch_gradient_block(const uint32_t cell[3]) const { prefetch_rows(cell[0], cell[1], cell[2], -1, 3); }
 
-  // What load() computed for a cell, kept so the cell can be made current again without reading
+  // What load() computes for a cell, kept so the cell can be made current again without reading
   // its voxels (pixel batches shade cells after the next ones were loaded).
   struct LoadedCell {
     uint32_t cell[3];
     double corner[8];
     Trilinear field;
   };
-  void save(LoadedCell& out) const {
-    std::copy(cell_, cell_ + 3, out.cell);
-    std::copy(corner_, corner_ + 8, out.corner);
-    out.field = trilinear_;
+
+  // Reads the cell's corners; returns the surfaces of `candidates` whose isovalue the cell spans.
+  uint32_t load(uint32_t x, uint32_t y, uint32_t z, uint32_t candidates) {
+    LoadedCell c;
+    const uint32_t active = load_into(c, x, y, z, candidates);
+    restore(c);
+    return active;
+  }
+  // The same into `out`, leaving the current cell as it was (restore() makes it current).
+  uint32_t load_into(LoadedCell& out, uint32_t x, uint32_t y, uint32_t z, uint32_t candidates) {
+    out.cell[0] = x;
+    out.cell[1] = y;
+    out.cell[2] = z;
+    const BrickView& b = accessor_.brick_of_cell(x, y, z);
+    const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
+    const T* p = reinterpret_cast<const T*>(b.data) + (z - b.origin[2]) * slice + (y - b.origin[1]) * row + (x - b.origin[0]);
+    double mn = std::numeric_limits<double>::infinity(), mx = -mn;
+    for (int r = 0; r < 4; ++r) {  // the corner pairs along x, one load each
+      T v[2];
+      std::memcpy(v, p + (r & 1) * row + (r >> 1) * slice, sizeof v);
+      out.corner[2 * r] = double(v[0]);
+      out.corner[2 * r + 1] = double(v[1]);
+    }
+    for (int k = 0; k < 8; ++k) {
+      mn = std::min(mn, out.corner[k]);
+      mx = std::max(mx, out.corner[k]);
+    }
+    out.field = Trilinear::from_corners(out.corner);
+    uint32_t active = 0;
+    for (uint32_t m = candidates; m; m &= m - 1) {
+      const int s = __builtin_ctz(m);
+      const double q = scene_.surfaces[s].isovalue;
+      if (mn <= q && q <= mx) active |= 1u << s;
+    }
+    return active;
   }
   void restore(const LoadedCell& in) {
     std::copy(in.cell, in.cell + 3, cell_);

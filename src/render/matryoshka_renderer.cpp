@@ -259,12 +259,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           }
           const CellVisit& c = p.cell;
           ++st.cells_visited;
-          const uint32_t active = shader.load(c.x, c.y, c.z, c.surfaces);
+          // The cell takes the next slot, kept only once it has a pair in the batch.
+          const uint32_t active = shader.load_into(loaded_cells[batch_cells], c.x, c.y, c.z, c.surfaces);
           if (!active) continue;
           const uint32_t cell[3] = {c.x, c.y, c.z};
           const uint64_t last = batch_frame.last_faces(cell);
-          // The cell takes the next slot, kept only once it has a pair in the batch.
-          shader.save(loaded_cells[batch_cells]);
           uint32_t tag = ~0u;
           for (int32_t j = j0; j <= j1; ++j)
             for (int32_t i = i0; i <= i1; ++i) {
