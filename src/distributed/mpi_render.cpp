@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <climits>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -124,14 +125,50 @@ void check_partition_volume(const Partition& p, const Volume& v, const std::stri
 }  // namespace
 
 nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_path, const std::string& directory,
-                                      TreeBuildOptions options) {
+                                      TreeBuildOptions options, const PartitionOptions& partitioning) {
   const World w(comm);
   const double start = now_seconds();
   std::unique_ptr<Volume> volume;
   Partition partition;
+  // Active-cell weights: each rank counts every size-th brick that can hold active cells.
+  std::vector<uint64_t> candidates, counts;
+  uint64_t balance_bytes = 0;
   collectively(w, [&] {
+    if (partitioning.balance != BalanceMode::cells && partitioning.isovalues.empty())
+      throw Error(std::string("--balance ") + balance_mode_name(partitioning.balance) + " needs the isovalues to weigh (--balance-iso)", 2);
+    for (double q : partitioning.isovalues)
+      if (!std::isfinite(q)) throw Error("--balance-iso: isovalues must be finite numbers", 2);
     volume = std::make_unique<Volume>(volume_path);
-    partition = split_bricks(volume->grid(), uint32_t(w.size));
+    if (partitioning.balance != BalanceMode::active) return;
+    // Its own reader, so that what the tree build touches below is this rank's bricks alone.
+    const Volume counter(volume_path);
+    candidates = bricks_meeting(counter, partitioning.isovalues);
+    checked_count(candidates.size(), "active-cell counts");
+    std::vector<uint64_t> mine;
+    for (size_t i = size_t(w.rank); i < candidates.size(); i += size_t(w.size)) mine.push_back(candidates[i]);
+    const std::vector<uint64_t> mine_counts = count_active_cells(counter, mine, partitioning.isovalues);
+    balance_bytes = counter.bytes_touched();
+    counts.assign(candidates.size(), 0);
+    for (size_t k = 0; k < mine.size(); ++k) counts[size_t(w.rank) + k * size_t(w.size)] = mine_counts[k];
+  });
+  if (partitioning.balance == BalanceMode::active)
+    MPI_Allreduce(MPI_IN_PLACE, counts.data(), int(counts.size()), MPI_UINT64_T, MPI_SUM, comm);
+  const double balance_seconds = now_seconds() - start;
+  collectively(w, [&] {
+    if (partitioning.balance == BalanceMode::cells) {
+      partition = split_bricks(volume->grid(), uint32_t(w.size));
+    } else {
+      std::vector<uint64_t> weights;
+      if (partitioning.balance == BalanceMode::ranges) {
+        weights = range_weights(*volume, partitioning.isovalues);
+      } else {
+        weights.assign(volume->grid().brick_count(), 0);
+        for (size_t i = 0; i < candidates.size(); ++i) weights[candidates[i]] = counts[i];
+      }
+      partition = split_bricks_weighted(volume->grid(), uint32_t(w.size), weights);
+      partition.balance = balance_mode_name(partitioning.balance);
+      partition.balance_isovalues = partitioning.isovalues;
+    }
     partition.volume_name = fs::path(volume_path).filename().string();
     partition.volume_fingerprint = volume->fingerprint();
     partition.tree_variant = tree_variant_name(options.variant);
@@ -213,6 +250,8 @@ nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_p
   mine["bytes_touched"] = volume->bytes_touched();
   mine["bricks_touched"] = volume->bricks_touched();
   mine["ghost_bytes_sent"] = outgoing.size();
+  mine["balance_seconds"] = balance_seconds;
+  mine["balance_bytes_touched"] = balance_bytes;
   const std::vector<nlohmann::json> ranks = gather_json(w, mine);
   nlohmann::json result = nlohmann::json::object();
   collectively(w, [&] {

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/error.h"
+#include "distributed/balance.h"
 #include "render/render_session.h"
 #include "tree/tree_build.h"
 
@@ -25,9 +26,17 @@ class DistributedError : public Error {
   bool report_;
 };
 
+// What the k-d split balances (distributed/balance.h): for active and ranges, over these isovalues.
+struct PartitionOptions {
+  BalanceMode balance = BalanceMode::cells;
+  std::vector<double> isovalues;
+};
+
 // `mpirun -np N matryoshka-mpi preprocess VOLUME -o DIRECTORY`: rank 0's JSON report (others: {}).
+// With BalanceMode::active the ranks first count the active cells of the bricks whose value range
+// holds an isovalue (dealt round-robin between them, summed with MPI_Allreduce), then split.
 nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_path, const std::string& directory,
-                                      TreeBuildOptions options);
+                                      TreeBuildOptions options, const PartitionOptions& partitioning = {});
 
 struct DistributedRenderOptions {
   std::string directory;     // the partition (TREEDIR)

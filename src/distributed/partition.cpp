@@ -70,6 +70,78 @@ struct Splitter {
   }
 };
 
+// The split on per-brick weights: at each node, each axis's weight per brick plane of the box.
+struct WeightedSplitter {
+  const BrickGrid& grid;
+  const std::vector<uint64_t>& weights;
+  Partition& out;
+
+  // Per axis, the weight of each brick plane of the box (by cells when `cells`).
+  std::array<std::vector<uint64_t>, 3> plane_sums(const BrickBox& box, bool cells) const {
+    std::array<std::vector<uint64_t>, 3> sums;
+    for (int a = 0; a < 3; ++a) sums[a].assign(box.high[a] - box.low[a], 0);
+    for (uint64_t z = box.low[2]; z < box.high[2]; ++z)
+      for (uint64_t y = box.low[1]; y < box.high[1]; ++y)
+        for (uint64_t x = box.low[0]; x < box.high[0]; ++x) {
+          const uint64_t w = cells ? owned_cell_count(grid, x, y, z) : weights[grid.index(x, y, z)];
+          sums[0][x - box.low[0]] += w;
+          sums[1][y - box.low[1]] += w;
+          sums[2][z - box.low[2]] += w;
+        }
+    return sums;
+  }
+
+  int64_t split(const BrickBox& box, uint32_t r0, uint32_t n) {
+    if (n == 1) {
+      out.blocks[r0] = box;
+      return -int64_t(r0) - 1;
+    }
+    const uint32_t n_low = n / 2, n_high = n - n_low;
+    const double want = double(n_low) / n;
+    auto sums = plane_sums(box, false);
+    uint64_t total = 0;
+    for (uint64_t w : sums[0]) total += w;
+    if (total == 0) {  // nothing active here: keep the blocks compact by balancing cells
+      sums = plane_sums(box, true);
+      for (uint64_t w : sums[0]) total += w;
+    }
+    double error[3] = {2, 2, 2};
+    uint64_t plane[3] = {0, 0, 0};
+    for (int a = 0; a < 3; ++a) {
+      const uint64_t span = box.high[a] - box.low[a];
+      if (span < 2) continue;
+      const uint64_t cross = box.brick_count() / span;  // bricks per plane
+      uint64_t low_weight = 0;
+      for (uint64_t p = box.low[a] + 1; p < box.high[a]; ++p) {
+        low_weight += sums[a][p - 1 - box.low[a]];
+        if ((p - box.low[a]) * cross < n_low || (box.high[a] - p) * cross < n_high) continue;
+        const double e = std::fabs(double(low_weight) / double(std::max<uint64_t>(1, total)) - want);
+        if (e < error[a]) error[a] = e, plane[a] = p;
+      }
+    }
+    const double closest = std::min({error[0], error[1], error[2]});
+    int best = -1;
+    for (int a = 0; a < 3; ++a)
+      if (plane[a] != 0 && error[a] <= closest + kAxisTolerance &&
+          (best < 0 || axis_cells(grid, a, box.low[a], box.high[a]) > axis_cells(grid, best, box.low[best], box.high[best])))
+        best = a;
+    if (best < 0)
+      throw Error("cannot split a block of " + std::to_string(box.brick_count()) + " bricks between " + std::to_string(n) +
+                      " ranks",
+                  2);
+    const size_t index = out.nodes.size();
+    out.nodes.push_back({best, plane[best], 0, 0});
+    BrickBox low = box, high = box;
+    low.high[best] = plane[best];
+    high.low[best] = plane[best];
+    const int64_t l = split(low, r0, n_low);
+    const int64_t h = split(high, r0 + n_low, n_high);
+    out.nodes[index].low = l;
+    out.nodes[index].high = h;
+    return int64_t(index);
+  }
+};
+
 uint64_t get_u64(const nlohmann::json& j, const char* key, const std::string& path, const std::string& where) {
   if (!j.contains(key) || !is_count(j[key]))
     throw Error(path + ": " + where + key + ": expected a non-negative integer", 1);
@@ -89,6 +161,10 @@ std::array<uint64_t, 3> get_triple(const nlohmann::json& j, const char* key, con
 
 }  // namespace
 
+uint64_t owned_cell_count(const BrickGrid& grid, uint64_t x, uint64_t y, uint64_t z) {
+  return axis_cells(grid, 0, x, x + 1) * axis_cells(grid, 1, y, y + 1) * axis_cells(grid, 2, z, z + 1);
+}
+
 Partition split_bricks(const BrickGrid& grid, uint32_t ranks) {
   if (ranks == 0) throw Error("a partition needs at least one rank", 2);
   if (grid.brick_count() < ranks)
@@ -104,6 +180,27 @@ Partition split_bricks(const BrickGrid& grid, uint32_t ranks) {
   all.high = {grid.counts[0], grid.counts[1], grid.counts[2]};
   Splitter s{grid, p};
   s.split(all, 0, ranks);
+  return p;
+}
+
+Partition split_bricks_weighted(const BrickGrid& grid, uint32_t ranks, const std::vector<uint64_t>& brick_weights) {
+  if (brick_weights.size() != grid.brick_count())
+    throw Error("internal: " + std::to_string(brick_weights.size()) + " brick weights for " + std::to_string(grid.brick_count()) +
+                    " bricks",
+                1);
+  Partition p = split_bricks(grid, ranks);  // the argument checks, and the shape of the result
+  p.nodes.clear();
+  BrickBox all;
+  all.high = {grid.counts[0], grid.counts[1], grid.counts[2]};
+  WeightedSplitter s{grid, brick_weights, p};
+  s.split(all, 0, ranks);
+  p.block_weights.assign(ranks, 0);
+  for (uint32_t r = 0; r < ranks; ++r) {
+    const BrickBox& b = p.blocks[r];
+    for (uint64_t z = b.low[2]; z < b.high[2]; ++z)
+      for (uint64_t y = b.low[1]; y < b.high[1]; ++y)
+        for (uint64_t x = b.low[0]; x < b.high[0]; ++x) p.block_weights[r] += brick_weights[grid.index(x, y, z)];
+  }
   return p;
 }
 
@@ -184,14 +281,18 @@ nlohmann::json Partition::to_json() const {
                            {"ghost", block_ghost_name(r)}});
   for (const KdNode& n : nodes)
     nodes_json.push_back({{"axis", n.axis}, {"plane_brick", n.plane_brick}, {"low", n.low}, {"high", n.high}});
-  return {{"format", "matryoshka-partition"},
+  nlohmann::json j = {{"format", "matryoshka-partition"},
           {"version", 1},
           {"ranks", ranks},
           {"volume", {{"name", volume_name}, {"fingerprint", volume_fingerprint}, {"dims", dims}, {"brick_edge", brick_edge}}},
           {"tree_variant", tree_variant},
-          {"balance", "cells"},
+          {"balance", balance},
           {"nodes", nodes_json},
           {"blocks", blocks_json}};
+  if (balance != "cells") j["balance_isovalues"] = balance_isovalues;
+  if (!block_weights.empty())
+    for (uint32_t r = 0; r < ranks; ++r) j["blocks"][r]["weight"] = block_weights[r];
+  return j;
 }
 
 Partition Partition::from_json(const nlohmann::json& j, const std::string& path) {
@@ -213,6 +314,18 @@ Partition Partition::from_json(const nlohmann::json& j, const std::string& path)
   for (int a = 0; a < 3; ++a)
     if (p.dims[a] == 0 || p.dims[a] >= (1ull << 31)) throw Error(path + ": volume.dims: expected 1..2^31-1 per axis", 1);
   p.tree_variant = j.value("tree_variant", "");
+  // Informative, and absent from the first partitions written: a missing one means cells.
+  if (j.contains("balance")) {
+    if (!j["balance"].is_string()) throw Error(path + ": balance: expected a string", 1);
+    p.balance = j["balance"].get<std::string>();
+  }
+  if (j.contains("balance_isovalues")) {
+    if (!j["balance_isovalues"].is_array()) throw Error(path + ": balance_isovalues: expected an array of numbers", 1);
+    for (const auto& q : j["balance_isovalues"]) {
+      if (!q.is_number()) throw Error(path + ": balance_isovalues: expected an array of numbers", 1);
+      p.balance_isovalues.push_back(q.get<double>());
+    }
+  }
   const BrickGrid grid(p.dims, p.brick_edge);
   if (!j.contains("blocks") || !j["blocks"].is_array() || j["blocks"].size() != ranks)
     throw Error(path + ": blocks: expected " + std::to_string(ranks) + " blocks (one per rank)", 1);
@@ -224,6 +337,10 @@ Partition Partition::from_json(const nlohmann::json& j, const std::string& path)
     if (!b.is_object() || get_u64(b, "rank", path, where) != r) throw Error(path + ": " + where + "rank: expected " + std::to_string(r), 1);
     p.blocks[r].low = get_triple(b, "brick_low", path, where);
     p.blocks[r].high = get_triple(b, "brick_high", path, where);
+    if (b.contains("weight")) {
+      if (p.block_weights.size() != r) throw Error(path + ": " + where + "weight: expected on every block or on none", 1);
+      p.block_weights.push_back(get_u64(b, "weight", path, where));
+    }
     for (int a = 0; a < 3; ++a)
       if (!(p.blocks[r].low[a] < p.blocks[r].high[a] && p.blocks[r].high[a] <= grid.counts[a]))
         throw Error(path + ": " + where + "brick_low/brick_high: expected a non-empty box inside the " +
@@ -240,6 +357,8 @@ Partition Partition::from_json(const nlohmann::json& j, const std::string& path)
   }
   for (uint64_t b = 0; b < owner.size(); ++b)
     if (!owner[b]) throw Error(path + ": blocks: brick " + std::to_string(b) + " is in no block", 1);
+  if (!p.block_weights.empty() && p.block_weights.size() != ranks)
+    throw Error(path + ": blocks: weight: expected on every block or on none", 1);
   if (!j.contains("nodes") || !j["nodes"].is_array() || j["nodes"].size() != ranks - 1)
     throw Error(path + ": nodes: expected " + std::to_string(ranks - 1) + " k-d nodes", 1);
   for (size_t i = 0; i < j["nodes"].size(); ++i) {

@@ -39,6 +39,11 @@ struct Partition {
   uint64_t volume_fingerprint = 0;
   Dims dims{0, 0, 0};
   uint32_t brick_edge = 0;
+  // What the split balanced (formats/partition.md): "cells", or "active" / "ranges" over the
+  // isovalues, with each block's weight (empty for "cells"). Informative for readers.
+  std::string balance = "cells";
+  std::vector<double> balance_isovalues;
+  std::vector<uint64_t> block_weights;
 
   // Blocks front to back for rays along `dir` (voxel-index coordinates): at every split the side
   // the rays enter first. Rays parallel to a split plane never cross it; its low side goes first.
@@ -55,11 +60,21 @@ struct Partition {
   static Partition from_json(const nlohmann::json& j, const std::string& path);
 };
 
+// Cells brick (x, y, z) owns (volume.md "Brick grid").
+uint64_t owned_cell_count(const BrickGrid& grid, uint64_t x, uint64_t y, uint64_t z);
+
 // Splits the brick grid into `ranks` blocks: at each node the longest axis (in cells) that can be
 // cut so both sides get at least as many bricks as ranks, at the brick plane that divides the cells
 // closest to the ranks' ratio (floor(n/2) : ceil(n/2)). Throws Error when the grid has fewer
 // bricks than ranks.
 Partition split_bricks(const BrickGrid& grid, uint32_t ranks);
+
+// The same split balanced on per-brick weights (brick index order; e.g. active-cell counts from
+// distributed/balance.h) instead of cells. At each node the axis whose best plane comes closest to
+// the ranks' ratio of the node's weight, the longest among those within kAxisTolerance of the
+// closest; a node whose bricks weigh nothing is split on cells. Block weights are filled in.
+constexpr double kAxisTolerance = 0.02;
+Partition split_bricks_weighted(const BrickGrid& grid, uint32_t ranks, const std::vector<uint64_t>& brick_weights);
 
 // The voxels next to a block that its cells' central differences read but its bricks do not hold:
 // for each brick outside the block that meets the block's voxel box grown by one voxel (clipped to

@@ -13,6 +13,8 @@
 #include <nlohmann/json.hpp>
 
 #include "core/memory_cap.h"
+#include "distributed/mpi_bench.h"
+#include "distributed/partition.h"
 #include "test_support.h"
 
 namespace matryoshka {
@@ -280,14 +282,6 @@ TEST(MpiRender, APartitionForNRanksRefusesOtherRankCounts) {
 }
 
 // Largest "peak ... (N bytes)" the capped ranks reported on stderr.
-uint64_t largest_rank_peak(const std::string& err) {
-  uint64_t most = 0;
-  for (size_t at = err.find(" bytes)"); at != std::string::npos; at = err.find(" bytes)", at + 1)) {
-    const size_t open = err.rfind('(', at);
-    if (open != std::string::npos) most = std::max<uint64_t>(most, std::stoull(err.substr(open + 1, at - open - 1)));
-  }
-  return most;
-}
 
 // Each rank in its own memory cgroup: M/N, M being what the single-process render of the scene
 // peaks at (measured here in a cgroup too), plus F, what a rank of the same job peaks at on an
@@ -322,6 +316,59 @@ TEST(MpiRender, UnderAMemoryCapOfMOverNPerRank) {
   EXPECT_EQ(bytes_of(dir.path("capped.png")), bytes_of(dir.path("single.png")));
   std::printf("single process peak M = %.2f MiB; rank fixed F = %.2f MiB; cap M/4 + F = %.2f MiB; ranks peaked at %.2f MiB\n",
               single.peak_bytes / 1048576.0, fixed / 1048576.0, cap / 1048576.0, largest_rank_peak(r.err) / 1048576.0);
+}
+
+// The split balanced on active cells (preprocess --balance active) of an object off the centre:
+// its blocks are not the cell split's, each block's weight in partition.json is the active cells
+// that rank's render reports, the weights sum to the whole tree's query counts, and the images
+// are byte-identical to the single process.
+TEST(MpiRender, ActiveBalancedSplitIsByteIdentical) {
+  REQUIRE_MPIRUN();
+  ScratchDirectory dir;
+  const uint32_t X = 66, Y = 57, Z = 49;
+  std::vector<uint8_t> voxels(uint64_t(X) * Y * Z);
+  for (uint32_t z = 0; z < Z; ++z)
+    for (uint32_t y = 0; y < Y; ++y)
+      for (uint32_t x = 0; x < X; ++x)
+        voxels[(uint64_t(z) * Y + y) * X + x] = uint8_t(std::clamp(255.0 - 9.0 * std::hypot(x - 14.0, y - 15.0, z - 12.0), 0.0, 255.0));
+  const std::string raw = dir.path("blob.raw"), volume = dir.path("blob.vol"), tree = dir.path("blob.tree");
+  std::ofstream(raw, std::ios::binary).write(reinterpret_cast<const char*>(voxels.data()), std::streamsize(voxels.size()));
+  expect_ok(run_cli("import " + raw + " --format raw --dims 66 57 49 --type u8 --brick 8 -o " + volume), "import");
+  expect_ok(run_cli("preprocess " + volume + " -o " + tree), "preprocess");
+  const CommandResult query = run_cli("query " + tree + " --volume " + volume + " --isovalue 128 --isovalue 40 --json");
+  expect_ok(query, "query");
+  uint64_t whole = 0;
+  const nlohmann::json counts = nlohmann::json::parse(query.out);
+  for (const auto& q : counts["queries"]) whole += q["active_cells"].get<uint64_t>();
+  ASSERT_GT(whole, 0u);
+  for (const auto& [n, view] : {std::pair{3u, "45,35.26439"}, std::pair{7u, "200,-40"}}) {
+    preprocess(dir, volume, n, "--balance active --balance-iso 128,40");
+    std::ifstream in(dir.path("p" + std::to_string(n)) + "/partition.json");
+    const nlohmann::json pj = nlohmann::json::parse(in);
+    EXPECT_EQ(pj["balance"], "active");
+    EXPECT_EQ(pj["balance_isovalues"], nlohmann::json::array({128, 40}));
+    const Partition p = Partition::from_json(pj, "partition.json");
+    const Partition cells = split_bricks(BrickGrid(p.dims, p.brick_edge), n);
+    bool differs = false;
+    for (uint32_t r = 0; r < n; ++r) differs = differs || p.blocks[r].low != cells.blocks[r].low || p.blocks[r].high != cells.blocks[r].high;
+    EXPECT_TRUE(differs) << n << " ranks: the active split is the cell split here, so this test shows nothing";
+    const std::string scene = std::string("--iso 128 --iso 40:0.5,0.7,0.9,1 --size 96 --view ") + view;
+    const CommandResult single = run_cli("render " + volume + " --tree " + tree + " " + scene + " -o " + dir.path("s.png") +
+                                         " --depth " + dir.path("s.pfm"));
+    expect_ok(single, "single render");
+    const CommandResult r = mpirun(n, "render " + volume + " --trees " + dir.path("p" + std::to_string(n)) + " " + scene + " --json -o " +
+                                          dir.path("m.png") + " --depth " + dir.path("m.pfm"));
+    expect_ok(r, "mpi render");
+    EXPECT_EQ(bytes_of(dir.path("m.png")), bytes_of(dir.path("s.png"))) << n << " ranks";
+    EXPECT_EQ(bytes_of(dir.path("m.pfm")), bytes_of(dir.path("s.pfm"))) << n << " ranks";
+    const nlohmann::json report = nlohmann::json::parse(r.out);
+    uint64_t sum = 0;
+    for (uint32_t k = 0; k < n; ++k) {
+      EXPECT_EQ(report["ranks"][k]["active_cells"].get<uint64_t>(), p.block_weights[k]) << "rank " << k;
+      sum += p.block_weights[k];
+    }
+    EXPECT_EQ(sum, whole);
+  }
 }
 
 }  // namespace

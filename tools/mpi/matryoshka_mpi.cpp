@@ -54,7 +54,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
 
   struct PreprocessArgs {
-    std::string volume, output, tree = "ordered";
+    std::string volume, output, tree = "ordered", balance;
+    std::vector<double> balance_iso;
     uint64_t memory = 0, memory_cap = 0;
     uint32_t metacell = 0;
     int threads = 0;
@@ -69,6 +70,11 @@ int main(int argc, char** argv) {
   preprocess->add_option("--memory", pre.memory, "Memory budget per rank in bytes (default: a quarter of RAM over the ranks on a node)");
   preprocess->add_option("--memory-cap", pre.memory_cap, "Run each rank inside its own memory cgroup of BYTES");
   preprocess->add_option("--threads", pre.threads, "Worker threads per rank (0 = all cores)");
+  preprocess->add_option("--balance", pre.balance,
+                         "What the k-d split balances: cells | active (active cells of --balance-iso, counted) | ranges "
+                         "(cells of bricks whose min/max holds one); default: active when --balance-iso is given, else cells");
+  preprocess->add_option("--balance-iso", pre.balance_iso, "Isovalues to balance on, comma separated (e.g. those you render)")
+      ->delimiter(',');
   preprocess->add_flag("--json", pre.json, "Print the JSON report (rank 0)");
 
   RenderFlags flags;
@@ -94,6 +100,16 @@ int main(int argc, char** argv) {
   bench->add_option("--work", bench_options.work_directory, "Directory for the partitions (default: beside the volume)");
   bench->add_option("--mpirun", bench_options.mpirun, "mpirun to use")->capture_default_str();
   bench->add_option("--json", bench_json, "Write the JSON report here");
+  bench->add_option("--balance", bench_options.balances, "Splits to compare per rank count (preprocess --balance), comma separated")
+      ->delimiter(',')
+      ->capture_default_str();
+  bench->add_option("--balance-iso", bench_options.balance_isos, "Isovalues the weighted splits balance on (default: the --iso values)")
+      ->delimiter(',');
+  bench->add_option("--threads", bench_options.threads, "Worker threads of every render (0 = all cores)");
+  bool memory_check = false;
+  bench->add_flag("--memory-check", memory_check,
+                  "Instead: M = the single-process render's peak in a cgroup, then each rank count N > 1 with every rank capped at "
+                  "M/N; images compared to the uncapped runs");
 
   try {
     app.parse(argc, argv);
@@ -110,8 +126,12 @@ int main(int argc, char** argv) {
       std::string part;
       while (std::getline(in, part, ',')) bench_options.ranks.push_back(uint32_t(std::stoul(part)));
       bench_options.self = std::filesystem::read_symlink("/proc/self/exe").string();
-      const nlohmann::json report = run_mpi_bench(bench_options);
+      const nlohmann::json report = memory_check ? run_mpi_memory_check(bench_options) : run_mpi_bench(bench_options);
       if (!bench_json.empty()) write_json_file(bench_json, report);
+      if (memory_check && !report.value("all_images_equal", false)) {
+        std::fprintf(stderr, "matryoshka-mpi: bench --memory-check: a capped run failed or drew another image\n");
+        return 1;
+      }
       return 0;
     } catch (const Error& e) {
       std::fprintf(stderr, "matryoshka-mpi: %s\n", e.what());
@@ -138,7 +158,12 @@ int main(int argc, char** argv) {
       o.metacell_edge = pre.metacell;
       o.memory_budget = pre.memory;
       o.threads = pre.threads;
-      const nlohmann::json report = preprocess_distributed(MPI_COMM_WORLD, pre.volume, pre.output, o);
+      PartitionOptions partitioning;
+      const std::string balance = pre.balance.empty() ? (pre.balance_iso.empty() ? "cells" : "active") : pre.balance;
+      if (!parse_balance_mode(balance, partitioning.balance))
+        throw Error("unknown --balance '" + balance + "': expected cells, active or ranges", 2);
+      partitioning.isovalues = pre.balance_iso;
+      const nlohmann::json report = preprocess_distributed(MPI_COMM_WORLD, pre.volume, pre.output, o, partitioning);
       if (rank == 0) {
         if (pre.json) print_json(report);
         else std::fprintf(stderr, "wrote %s: %u blocks\n", pre.output.c_str(), report["ranks"].get<uint32_t>());
