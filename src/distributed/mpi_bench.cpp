@@ -152,8 +152,8 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
   std::printf("matryoshka-mpi bench: %s, %ux%u, %u frames; single process %.2f ms/frame, %llu active cells\n",
               o.volume.c_str(), o.size, o.size, o.frames, 1000 * base_seconds,
               (unsigned long long)base["active_cells"].get<uint64_t>());
-  std::printf("%5s %7s %10s %10s %11s %10s %9s %10s %10s %8s %9s %6s\n", "ranks", "split", "frame ms", "render max", "render mean",
-              "composite", "MB sent", "active imb", "render imb", "prep s", "vs single", "image");
+  std::printf("%5s %7s %10s %10s %11s %10s %9s %10s %10s %8s %8s %9s %6s\n", "ranks", "split", "frame ms", "render max",
+              "render mean", "composite", "MB sent", "active imb", "render imb", "cpu imb", "prep s", "vs single", "image");
   nlohmann::json runs = nlohmann::json::array();
   for (uint32_t n : o.ranks) {
     // One rank has one block whatever the split balances.
@@ -165,7 +165,7 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
       const std::string png = (s.work / (tag + ".png")).string();
       const nlohmann::json r = nlohmann::json::parse(run(s.mpirun + " -np " + std::to_string(n) + " " + quote(o.self) + " render " +
                                                          quote(o.volume) + " --trees " + quote(dir) + s.scene + " -o " + quote(png)));
-      std::vector<double> per_rank, active, compositing, frame, sent, frame_imbalance;
+      std::vector<double> per_rank, active, compositing, frame, sent, frame_imbalance, cpu_imbalance;
       for (const auto& rank : r["ranks"]) {
         per_rank.push_back(rank["render_seconds"].get<double>());
         active.push_back(double(rank["active_cells"].get<uint64_t>()));
@@ -175,9 +175,13 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
         compositing.push_back(f["compositing_seconds"].get<double>());
         frame.push_back(f["seconds"].get<double>());
         sent.push_back(double(f["bytes_sent"].get<uint64_t>()));
-        std::vector<double> t;
-        for (const auto& rank : r["ranks"]) t.push_back(rank["render_seconds_per_frame"][k].get<double>());
+        std::vector<double> t, cpu;
+        for (const auto& rank : r["ranks"]) {
+          t.push_back(rank["render_seconds_per_frame"][k].get<double>());
+          cpu.push_back(rank["render_cpu_seconds_per_frame"][k].get<double>());
+        }
         frame_imbalance.push_back(max_over_mean(t));
+        cpu_imbalance.push_back(max_over_mean(cpu));
       }
       double mean = 0, max = 0;
       for (double t : per_rank) mean += t / per_rank.size(), max = std::max(max, t);
@@ -193,6 +197,8 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
                               {"load_imbalance", mean > 0 ? max / mean : 1.0},
                               {"render_imbalance_per_frame", frame_imbalance},
                               {"render_imbalance_median", median(frame_imbalance)},
+                              {"render_cpu_imbalance_per_frame", cpu_imbalance},
+                              {"render_cpu_imbalance_median", median(cpu_imbalance)},
                               {"active_cells_imbalance", max_over_mean(active)},
                               {"preprocess_seconds", pre["seconds"]},
                               {"active_cells_per_rank", nlohmann::json::array()},
@@ -206,9 +212,9 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
         entry["active_cells_per_rank"].push_back(rank["active_cells"]);
         entry["block_cells_per_rank"].push_back(rank["block_cells"]);
       }
-      std::printf("%5u %7s %10.2f %10.2f %11.2f %10.2f %9.2f %10.2f %10.2f %8.2f %9.2f %6s\n", n,
+      std::printf("%5u %7s %10.2f %10.2f %11.2f %10.2f %9.2f %10.2f %10.2f %8.2f %8.2f %9.2f %6s\n", n,
                   entry["balance"].get<std::string>().c_str(), 1000 * median(frame), 1000 * max, 1000 * mean, 1000 * median(compositing),
-                  median(sent) / 1e6, max_over_mean(active), median(frame_imbalance), pre["seconds"].get<double>(),
+                  median(sent) / 1e6, max_over_mean(active), median(frame_imbalance), median(cpu_imbalance), pre["seconds"].get<double>(),
                   base_seconds > 0 ? median(frame) / base_seconds : 0.0, equal ? "same" : "DIFF");
       std::fflush(stdout);
       runs.push_back(entry);
@@ -217,7 +223,7 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
   // The splits side by side: the first split's imbalance over each other's, per rank count.
   nlohmann::json comparison = nlohmann::json::array();
   if (o.balances.size() > 1) {
-    std::printf("\nimbalance (max/mean over ranks; render: median over the %u views) by split, and %s over the others\n", o.frames,
+    std::printf("\nimbalance (max/mean over ranks; render wall and cpu: median over the %u views) by split, %s over the others\n", o.frames,
                 o.balances.front().c_str());
     for (uint32_t n : o.ranks) {
       if (n == 1) continue;
@@ -228,17 +234,21 @@ nlohmann::json run_mpi_bench(const BenchOptions& o) {
           if (!first) first = &e;
           row[e["balance"].get<std::string>()] = {{"active_cells_imbalance", e["active_cells_imbalance"]},
                                                   {"render_imbalance_median", e["render_imbalance_median"]},
+                                                  {"render_cpu_imbalance_median", e["render_cpu_imbalance_median"]},
                                                   {"render_seconds_max", e["render_seconds_max"]}};
           if (first != &e) {
             const double a = (*first)["active_cells_imbalance"].get<double>() / e["active_cells_imbalance"].get<double>();
             const double t = (*first)["render_imbalance_median"].get<double>() / e["render_imbalance_median"].get<double>();
+            const double c = (*first)["render_cpu_imbalance_median"].get<double>() / e["render_cpu_imbalance_median"].get<double>();
             row[e["balance"].get<std::string>()]["first_over_this_active"] = a;
             row[e["balance"].get<std::string>()]["first_over_this_render"] = t;
-            std::printf("%5u ranks: active %s %.3f vs %s %.3f (x%.2f); render %s %.3f vs %s %.3f (x%.2f)\n", n,
-                        (*first)["balance"].get<std::string>().c_str(), (*first)["active_cells_imbalance"].get<double>(),
-                        e["balance"].get<std::string>().c_str(), e["active_cells_imbalance"].get<double>(), a,
-                        (*first)["balance"].get<std::string>().c_str(), (*first)["render_imbalance_median"].get<double>(),
-                        e["balance"].get<std::string>().c_str(), e["render_imbalance_median"].get<double>(), t);
+            row[e["balance"].get<std::string>()]["first_over_this_cpu"] = c;
+            const char* f = (*first)["balance"].get_ref<const std::string&>().c_str();
+            const char* g = e["balance"].get_ref<const std::string&>().c_str();
+            std::printf("%5u ranks: active %s %.3f vs %s %.3f (x%.2f); render %s %.3f vs %s %.3f (x%.2f); cpu %s %.3f vs %s %.3f (x%.2f)\n",
+                        n, f, (*first)["active_cells_imbalance"].get<double>(), g, e["active_cells_imbalance"].get<double>(), a, f,
+                        (*first)["render_imbalance_median"].get<double>(), g, e["render_imbalance_median"].get<double>(), t, f,
+                        (*first)["render_cpu_imbalance_median"].get<double>(), g, e["render_cpu_imbalance_median"].get<double>(), c);
           }
         }
       comparison.push_back(row);
@@ -262,18 +272,22 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
   MemoryCapOptions free_options;
   free_options.stdout_path = (s.work / "memory-single.out").string();
   free_options.stderr_path = (s.work / "memory-single.err").string();
-  std::vector<std::string> single_argv{s.cli, "render", o.volume, "--tree", s.full_tree, "--size", std::to_string(o.size),
-                                       "--orbit", std::to_string(o.frames), "--view", "30,25", "-o", single_png, "--depth", single_pfm};
-  if (o.threads > 0) single_argv.insert(single_argv.end(), {"--threads", std::to_string(o.threads)});
-  for (const auto& iso : o.isos) single_argv.insert(single_argv.end(), {"--iso", iso});
-  const MemoryCapResult single = run_with_memory_cap(single_argv, free_options);
+  auto single_argv = [&](const std::string& png, const std::string& pfm) {
+    std::vector<std::string> a{s.cli, "render", o.volume, "--tree", s.full_tree, "--size", std::to_string(o.size),
+                               "--orbit", std::to_string(o.frames), "--view", "30,25", "-o", png, "--depth", pfm};
+    if (o.threads > 0) a.insert(a.end(), {"--threads", std::to_string(o.threads)});
+    for (const auto& iso : o.isos) a.insert(a.end(), {"--iso", iso});
+    return a;
+  };
+  const MemoryCapResult single = run_with_memory_cap(single_argv(single_png, single_pfm), free_options);
   if (!single.succeeded()) throw Error("--memory-check: the single-process render failed: " + file_bytes(free_options.stderr_path), 1);
   const uint64_t m = single.peak_bytes;
   const std::string reference_png = file_bytes(single_png), reference_pfm = file_bytes(single_pfm);
   std::printf("matryoshka-mpi bench --memory-check: %s, %ux%u, %u frames; single process peak M = %.1f MiB (cgroup %s)\n",
               o.volume.c_str(), o.size, o.size, o.frames, m / 1048576.0, single.cgroup.c_str());
-  std::printf("%5s %10s %12s %12s %10s %6s %12s %14s\n", "ranks", "cap MiB", "peak MiB", "F MiB", "F / cap", "exit", "vs single",
-              "vs uncapped N");
+  std::printf("%5s %10s %12s %12s %10s %6s %12s %14s %20s\n", "ranks", "cap MiB", "peak MiB", "F MiB", "F / cap", "exit", "vs single",
+              "vs uncapped N", "1 process under cap");
+  std::fflush(stdout);
   nlohmann::json runs = nlohmann::json::array();
   bool all_equal = true;
   for (uint32_t n : o.ranks) {
@@ -305,6 +319,18 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
     const std::string free_png = (s.work / ("memory-p" + std::to_string(n) + "-uncapped.png")).string();
     const std::string free_pfm = (s.work / ("memory-p" + std::to_string(n) + "-uncapped.pfm")).string();
     run_full(job + isos + " -o " + quote(free_png) + " --depth " + quote(free_pfm));
+    // The single process under the same cap: does the scene need the N ranks' memory at all?
+    MemoryCapOptions alone_options = free_options;
+    alone_options.limit_bytes = cap;
+    // Page cache is reclaimable, so it may fit by rereading its bricks over and over: it gets 10x
+    // the uncapped run's time (at least a minute), then it is stopped (timeout's exit code 124).
+    drop_page_cache(o.volume);
+    drop_page_cache(s.full_tree);
+    const double patience = std::max(60.0, 10 * single.seconds);
+    std::vector<std::string> alone_argv{"/usr/bin/timeout", "-k", "5", std::to_string(int(patience))};
+    for (const auto& a : single_argv((s.work / "memory-single-capped.png").string(), (s.work / "memory-single-capped.pfm").string()))
+      alone_argv.push_back(a);
+    const MemoryCapResult alone = run_with_memory_cap(alone_argv, alone_options);
     const std::string got_png = file_bytes(png), got_pfm = file_bytes(pfm);
     const bool ok = capped.status == 0 && capped.err.find("OOM-killed") == std::string::npos;
     const bool same_single = ok && got_png == reference_png && got_pfm == reference_pfm;
@@ -316,15 +342,22 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
                     {"largest_rank_peak_bytes", peak},
                     {"fixed_rank_peak_bytes", fixed},
                     {"exit_status", capped.status},
+                    {"single_process_under_cap", alone.to_json()},
                     {"png_and_depth_equal_single_process", same_single},
                     {"png_and_depth_equal_uncapped_ranks", same_free}});
-    std::printf("%5u %10.1f %12.1f %12.1f %10.3f %6d %12s %14s\n", n, cap / 1048576.0, peak / 1048576.0, fixed / 1048576.0,
-                cap > 0 ? double(fixed) / double(cap) : 0.0, capped.status, same_single ? "same" : "DIFF", same_free ? "same" : "DIFF");
+    char alone_text[64];
+    if (alone.succeeded()) std::snprintf(alone_text, sizeof alone_text, "ok in %.1f s", alone.seconds);
+    else if (alone.oom_killed) std::snprintf(alone_text, sizeof alone_text, "OOM-killed");
+    else if (alone.exited && alone.exit_code == 124) std::snprintf(alone_text, sizeof alone_text, "stopped after %.0f s", alone.seconds);
+    else std::snprintf(alone_text, sizeof alone_text, "failed");
+    std::printf("%5u %10.1f %12.1f %12.1f %10.3f %6d %12s %14s %20s\n", n, cap / 1048576.0, peak / 1048576.0, fixed / 1048576.0,
+                cap > 0 ? double(fixed) / double(cap) : 0.0, capped.status, same_single ? "same" : "DIFF", same_free ? "same" : "DIFF",
+                alone_text);
     if (!ok) std::printf("%s", capped.err.c_str());
     std::fflush(stdout);
   }
   return {{"volume", o.volume}, {"size", o.size}, {"frames", o.frames}, {"tree", o.tree}, {"isos", o.isos},
-          {"single_process", {{"peak_bytes", m}, {"cgroup", single.cgroup}, {"seconds", single.seconds}}},
+          {"single_process", single.to_json()},
           {"runs", runs}, {"all_images_equal", all_equal}};
 }
 

@@ -8,6 +8,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include <sys/resource.h>
+
 #include "core/error.h"
 #include "core/output_file.h"
 #include "core/resource_usage.h"
@@ -68,6 +70,14 @@ void collectively(const World& w, F&& f) {
     agree(w, &error);
   }
   agree(w, nullptr);
+}
+
+// CPU seconds of this process, all threads: a rank's work even when ranks share cores (wall time
+// then also counts the time a rank waited for one).
+double cpu_seconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + 1e-6 * double(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
 }
 
 int checked_count(uint64_t n, const char* what) {
@@ -294,14 +304,18 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
   });
   if (w.rank != 0) job.png_path.clear(), job.depth_path.clear();
   struct FrameCost {
-    double render = 0, wait = 0, composite = 0;
+    double render = 0, render_cpu = 0, wait = 0, composite = 0;
     uint64_t bytes_sent = 0;
   };
   std::vector<FrameCost> costs;
   Image result, scratch;
+  // CPU time between the end of one frame's compositing and the next frame's hook: its render
+  // (the first frame's also holds the query and layers, when the session makes them lazily).
+  double cpu_mark = 0;
   job.after_render = [&](uint32_t, FrameResult& f) {
     FrameCost cost;
     cost.render = f.seconds;
+    cost.render_cpu = cpu_seconds() - cpu_mark;
     double t = now_seconds();
     agree(w, nullptr);  // every rank rendered its block (a failed one joins here with its error)
     cost.wait = now_seconds() - t;
@@ -365,9 +379,11 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
     }
     cost.composite = now_seconds() - t;
     costs.push_back(cost);
+    cpu_mark = cpu_seconds();
   };
   nlohmann::json report;
   try {
+    cpu_mark = cpu_seconds();
     report = run_render_job(*session, job);
   } catch (const DistributedError&) {
     throw;
@@ -383,10 +399,11 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
   nlohmann::json mine;
   uint64_t active = 0;
   for (uint64_t a : session->active_cells()) active += a;
-  std::vector<double> render_seconds, compositing_seconds, wait_seconds;
+  std::vector<double> render_seconds, render_cpu_seconds, compositing_seconds, wait_seconds;
   std::vector<uint64_t> bytes_sent;
   for (const FrameCost& c : costs) {
     render_seconds.push_back(c.render);
+    render_cpu_seconds.push_back(c.render_cpu);
     compositing_seconds.push_back(c.composite);
     wait_seconds.push_back(c.wait);
     bytes_sent.push_back(c.bytes_sent);
@@ -409,6 +426,8 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
           {"layer_seconds", session->layer_seconds()},
           {"render_seconds", median(render_seconds)},
           {"render_seconds_per_frame", render_seconds},
+          {"render_cpu_seconds", median(render_cpu_seconds)},
+          {"render_cpu_seconds_per_frame", render_cpu_seconds},
           {"wait_seconds_per_frame", wait_seconds},
           {"compositing_seconds_per_frame", compositing_seconds},
           {"bytes_sent_per_frame", bytes_sent}};

@@ -21,126 +21,110 @@ uint64_t axis_cells(const BrickGrid& grid, int axis, uint64_t b0, uint64_t b1) {
   return hi - lo;
 }
 
-struct Splitter {
-  const BrickGrid& grid;
-  Partition& out;
-
-  // Returns the child reference of the subtree holding ranks [r0, r0 + n).
-  int64_t split(const BrickBox& box, uint32_t r0, uint32_t n) {
-    if (n == 1) {
-      out.blocks[r0] = box;
-      return -int64_t(r0) - 1;
-    }
-    const uint32_t n_low = n / 2, n_high = n - n_low;
-    const double want = double(n_low) / n;
-    int best_axis = -1;
-    uint64_t best_plane = 0, best_cells = 0;
-    double best_error = 0;
-    for (int a = 0; a < 3; ++a) {
-      const uint64_t span = box.high[a] - box.low[a];
-      if (span < 2) continue;
-      const uint64_t cross = box.brick_count() / span;  // bricks per plane
-      const uint64_t total = axis_cells(grid, a, box.low[a], box.high[a]);
-      uint64_t plane = 0;
-      double error = 2;
-      for (uint64_t p = box.low[a] + 1; p < box.high[a]; ++p) {
-        if ((p - box.low[a]) * cross < n_low || (box.high[a] - p) * cross < n_high) continue;
-        const double e = std::fabs(double(axis_cells(grid, a, box.low[a], p)) / double(std::max<uint64_t>(1, total)) - want);
-        if (e < error) error = e, plane = p;
-      }
-      if (plane == 0) continue;
-      // Prefer the longest axis: it keeps blocks compact (less surface, less ghost, fewer pixels).
-      if (best_axis < 0 || total > best_cells) best_axis = a, best_plane = plane, best_cells = total, best_error = error;
-    }
-    (void)best_error;
-    if (best_axis < 0)
-      throw Error("cannot split a block of " + std::to_string(box.brick_count()) + " bricks between " + std::to_string(n) +
-                      " ranks",
-                  2);
-    const size_t index = out.nodes.size();
-    out.nodes.push_back({best_axis, best_plane, 0, 0});
-    BrickBox low = box, high = box;
-    low.high[best_axis] = best_plane;
-    high.low[best_axis] = best_plane;
-    const int64_t l = split(low, r0, n_low);
-    const int64_t h = split(high, r0 + n_low, n_high);
-    out.nodes[index].low = l;
-    out.nodes[index].high = h;
-    return int64_t(index);
-  }
+// A node's cut: bricks with index < plane on `axis` go to the low side (axis < 0: none possible).
+struct Cut {
+  int axis = -1;
+  uint64_t plane = 0;
 };
 
-// The split on per-brick weights: at each node, each axis's weight per brick plane of the box.
-struct WeightedSplitter {
-  const BrickGrid& grid;
-  const std::vector<uint64_t>& weights;
-  Partition& out;
-
-  // Per axis, the weight of each brick plane of the box (by cells when `cells`).
-  std::array<std::vector<uint64_t>, 3> plane_sums(const BrickBox& box, bool cells) const {
-    std::array<std::vector<uint64_t>, 3> sums;
-    for (int a = 0; a < 3; ++a) sums[a].assign(box.high[a] - box.low[a], 0);
-    for (uint64_t z = box.low[2]; z < box.high[2]; ++z)
-      for (uint64_t y = box.low[1]; y < box.high[1]; ++y)
-        for (uint64_t x = box.low[0]; x < box.high[0]; ++x) {
-          const uint64_t w = cells ? owned_cell_count(grid, x, y, z) : weights[grid.index(x, y, z)];
-          sums[0][x - box.low[0]] += w;
-          sums[1][y - box.low[1]] += w;
-          sums[2][z - box.low[2]] += w;
-        }
-    return sums;
+// The k-d recursion both splits share: `choose(box, n)` cuts a node of n ranks. Returns the child
+// reference of the subtree holding ranks [r0, r0 + n).
+template <typename Choose>
+int64_t split_node(Partition& out, const BrickBox& box, uint32_t r0, uint32_t n, const Choose& choose) {
+  if (n == 1) {
+    out.blocks[r0] = box;
+    return -int64_t(r0) - 1;
   }
+  const Cut cut = choose(box, n);
+  if (cut.axis < 0)
+    throw Error("cannot split a block of " + std::to_string(box.brick_count()) + " bricks between " + std::to_string(n) + " ranks",
+                2);
+  const size_t index = out.nodes.size();
+  out.nodes.push_back({cut.axis, cut.plane, 0, 0});
+  BrickBox low = box, high = box;
+  low.high[cut.axis] = cut.plane;
+  high.low[cut.axis] = cut.plane;
+  const int64_t l = split_node(out, low, r0, n / 2, choose);
+  const int64_t h = split_node(out, high, r0 + n / 2, n - n / 2, choose);
+  out.nodes[index].low = l;
+  out.nodes[index].high = h;
+  return int64_t(index);
+}
 
-  int64_t split(const BrickBox& box, uint32_t r0, uint32_t n) {
-    if (n == 1) {
-      out.blocks[r0] = box;
-      return -int64_t(r0) - 1;
+// Whether the plane gives each side at least as many bricks as ranks.
+bool admissible(const BrickBox& box, int a, uint64_t p, uint32_t n) {
+  const uint64_t cross = box.brick_count() / (box.high[a] - box.low[a]);  // bricks per plane
+  return (p - box.low[a]) * cross >= n / 2 && (box.high[a] - p) * cross >= n - n / 2;
+}
+
+// The cell split: the longest axis that can be cut, at the plane closest to the ranks' ratio.
+Cut cut_on_cells(const BrickGrid& grid, const BrickBox& box, uint32_t n) {
+  const double want = double(n / 2) / n;
+  Cut best;
+  uint64_t best_cells = 0;
+  for (int a = 0; a < 3; ++a) {
+    if (box.high[a] - box.low[a] < 2) continue;
+    const uint64_t total = axis_cells(grid, a, box.low[a], box.high[a]);
+    uint64_t plane = 0;
+    double error = 2;
+    for (uint64_t p = box.low[a] + 1; p < box.high[a]; ++p) {
+      if (!admissible(box, a, p, n)) continue;
+      const double e = std::fabs(double(axis_cells(grid, a, box.low[a], p)) / double(std::max<uint64_t>(1, total)) - want);
+      if (e < error) error = e, plane = p;
     }
-    const uint32_t n_low = n / 2, n_high = n - n_low;
-    const double want = double(n_low) / n;
-    auto sums = plane_sums(box, false);
-    uint64_t total = 0;
+    if (plane == 0) continue;
+    // Prefer the longest axis: it keeps blocks compact (less surface, less ghost, fewer pixels).
+    if (best.axis < 0 || total > best_cells) best = {a, plane}, best_cells = total;
+  }
+  return best;
+}
+
+// Per axis, the weight of each brick plane of the box (the bricks' cells when `weights` is null).
+std::array<std::vector<uint64_t>, 3> plane_sums(const BrickGrid& grid, const std::vector<uint64_t>* weights, const BrickBox& box) {
+  std::array<std::vector<uint64_t>, 3> sums;
+  for (int a = 0; a < 3; ++a) sums[a].assign(box.high[a] - box.low[a], 0);
+  for (uint64_t z = box.low[2]; z < box.high[2]; ++z)
+    for (uint64_t y = box.low[1]; y < box.high[1]; ++y)
+      for (uint64_t x = box.low[0]; x < box.high[0]; ++x) {
+        const uint64_t w = weights ? (*weights)[grid.index(x, y, z)] : owned_cell_count(grid, x, y, z);
+        sums[0][x - box.low[0]] += w;
+        sums[1][y - box.low[1]] += w;
+        sums[2][z - box.low[2]] += w;
+      }
+  return sums;
+}
+
+// The weighted split: on each axis the plane closest to the ranks' ratio of the node's weight; the
+// axis that comes closest, or the longest within kAxisTolerance of it. No weight: cells.
+Cut cut_on_weights(const BrickGrid& grid, const std::vector<uint64_t>& weights, const BrickBox& box, uint32_t n) {
+  const double want = double(n / 2) / n;
+  auto sums = plane_sums(grid, &weights, box);
+  uint64_t total = 0;
+  for (uint64_t w : sums[0]) total += w;
+  if (total == 0) {  // nothing active here: keep the blocks compact by balancing cells
+    sums = plane_sums(grid, nullptr, box);
     for (uint64_t w : sums[0]) total += w;
-    if (total == 0) {  // nothing active here: keep the blocks compact by balancing cells
-      sums = plane_sums(box, true);
-      for (uint64_t w : sums[0]) total += w;
-    }
-    double error[3] = {2, 2, 2};
-    uint64_t plane[3] = {0, 0, 0};
-    for (int a = 0; a < 3; ++a) {
-      const uint64_t span = box.high[a] - box.low[a];
-      if (span < 2) continue;
-      const uint64_t cross = box.brick_count() / span;  // bricks per plane
-      uint64_t low_weight = 0;
-      for (uint64_t p = box.low[a] + 1; p < box.high[a]; ++p) {
-        low_weight += sums[a][p - 1 - box.low[a]];
-        if ((p - box.low[a]) * cross < n_low || (box.high[a] - p) * cross < n_high) continue;
-        const double e = std::fabs(double(low_weight) / double(std::max<uint64_t>(1, total)) - want);
-        if (e < error[a]) error[a] = e, plane[a] = p;
-      }
-    }
-    const double closest = std::min({error[0], error[1], error[2]});
-    int best = -1;
-    for (int a = 0; a < 3; ++a)
-      if (plane[a] != 0 && error[a] <= closest + kAxisTolerance &&
-          (best < 0 || axis_cells(grid, a, box.low[a], box.high[a]) > axis_cells(grid, best, box.low[best], box.high[best])))
-        best = a;
-    if (best < 0)
-      throw Error("cannot split a block of " + std::to_string(box.brick_count()) + " bricks between " + std::to_string(n) +
-                      " ranks",
-                  2);
-    const size_t index = out.nodes.size();
-    out.nodes.push_back({best, plane[best], 0, 0});
-    BrickBox low = box, high = box;
-    low.high[best] = plane[best];
-    high.low[best] = plane[best];
-    const int64_t l = split(low, r0, n_low);
-    const int64_t h = split(high, r0 + n_low, n_high);
-    out.nodes[index].low = l;
-    out.nodes[index].high = h;
-    return int64_t(index);
   }
-};
+  double error[3] = {2, 2, 2};
+  uint64_t plane[3] = {0, 0, 0};
+  for (int a = 0; a < 3; ++a) {
+    if (box.high[a] - box.low[a] < 2) continue;
+    uint64_t low_weight = 0;
+    for (uint64_t p = box.low[a] + 1; p < box.high[a]; ++p) {
+      low_weight += sums[a][p - 1 - box.low[a]];
+      if (!admissible(box, a, p, n)) continue;
+      const double e = std::fabs(double(low_weight) / double(std::max<uint64_t>(1, total)) - want);
+      if (e < error[a]) error[a] = e, plane[a] = p;
+    }
+  }
+  const double closest = std::min({error[0], error[1], error[2]});
+  Cut best;
+  for (int a = 0; a < 3; ++a)
+    if (plane[a] != 0 && error[a] <= closest + kAxisTolerance &&
+        (best.axis < 0 || axis_cells(grid, a, box.low[a], box.high[a]) > axis_cells(grid, best.axis, box.low[best.axis], box.high[best.axis])))
+      best = {a, plane[a]};
+  return best;
+}
 
 uint64_t get_u64(const nlohmann::json& j, const char* key, const std::string& path, const std::string& where) {
   if (!j.contains(key) || !is_count(j[key]))
@@ -178,8 +162,7 @@ Partition split_bricks(const BrickGrid& grid, uint32_t ranks) {
   p.brick_edge = grid.edge;
   BrickBox all;
   all.high = {grid.counts[0], grid.counts[1], grid.counts[2]};
-  Splitter s{grid, p};
-  s.split(all, 0, ranks);
+  split_node(p, all, 0, ranks, [&](const BrickBox& box, uint32_t n) { return cut_on_cells(grid, box, n); });
   return p;
 }
 
@@ -192,8 +175,7 @@ Partition split_bricks_weighted(const BrickGrid& grid, uint32_t ranks, const std
   p.nodes.clear();
   BrickBox all;
   all.high = {grid.counts[0], grid.counts[1], grid.counts[2]};
-  WeightedSplitter s{grid, brick_weights, p};
-  s.split(all, 0, ranks);
+  split_node(p, all, 0, ranks, [&](const BrickBox& box, uint32_t n) { return cut_on_weights(grid, brick_weights, box, n); });
   p.block_weights.assign(ranks, 0);
   for (uint32_t r = 0; r < ranks; ++r) {
     const BrickBox& b = p.blocks[r];
