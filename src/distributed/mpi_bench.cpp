@@ -13,6 +13,7 @@
 
 #include "core/error.h"
 #include "core/memory_cap.h"
+#include "core/resource_usage.h"
 #include "volume/volume.h"
 
 namespace matryoshka {
@@ -285,8 +286,8 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
   const std::string reference_png = file_bytes(single_png), reference_pfm = file_bytes(single_pfm);
   std::printf("matryoshka-mpi bench --memory-check: %s, %ux%u, %u frames; single process peak M = %.1f MiB (cgroup %s)\n",
               o.volume.c_str(), o.size, o.size, o.frames, m / 1048576.0, single.cgroup.c_str());
-  std::printf("%5s %10s %12s %12s %10s %6s %12s %14s %20s\n", "ranks", "cap MiB", "peak MiB", "F MiB", "F / cap", "exit", "vs single",
-              "vs uncapped N", "1 process under cap");
+  std::printf("%5s %10s %12s %12s %10s %6s %12s %14s %16s %20s\n", "ranks", "cap MiB", "peak MiB", "F MiB", "F / cap", "exit", "vs single",
+              "vs uncapped N", "job s (uncapped)", "1 process under cap");
   std::fflush(stdout);
   nlohmann::json runs = nlohmann::json::array();
   bool all_equal = true;
@@ -314,11 +315,15 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
     const std::string pfm = (s.work / ("memory-p" + std::to_string(n) + ".pfm")).string();
     fs::remove(png);
     fs::remove(pfm);
+    double t = now_seconds();
     const Output capped = run_full(job + isos + " --memory-cap " + std::to_string(cap) + " -o " + quote(png) + " --depth " + quote(pfm), true);
+    const double capped_seconds = now_seconds() - t;
     const uint64_t peak = largest_rank_peak(capped.err);
     const std::string free_png = (s.work / ("memory-p" + std::to_string(n) + "-uncapped.png")).string();
     const std::string free_pfm = (s.work / ("memory-p" + std::to_string(n) + "-uncapped.pfm")).string();
+    t = now_seconds();
     run_full(job + isos + " -o " + quote(free_png) + " --depth " + quote(free_pfm));
+    const double free_seconds = now_seconds() - t;
     // The single process under the same cap: does the scene need the N ranks' memory at all?
     MemoryCapOptions alone_options = free_options;
     alone_options.limit_bytes = cap;
@@ -342,6 +347,8 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
                     {"largest_rank_peak_bytes", peak},
                     {"fixed_rank_peak_bytes", fixed},
                     {"exit_status", capped.status},
+                    {"capped_job_seconds", capped_seconds},
+                    {"uncapped_job_seconds", free_seconds},
                     {"single_process_under_cap", alone.to_json()},
                     {"png_and_depth_equal_single_process", same_single},
                     {"png_and_depth_equal_uncapped_ranks", same_free}});
@@ -350,9 +357,11 @@ nlohmann::json run_mpi_memory_check(const BenchOptions& o) {
     else if (alone.oom_killed) std::snprintf(alone_text, sizeof alone_text, "OOM-killed");
     else if (alone.exited && alone.exit_code == 124) std::snprintf(alone_text, sizeof alone_text, "stopped after %.0f s", alone.seconds);
     else std::snprintf(alone_text, sizeof alone_text, "failed");
-    std::printf("%5u %10.1f %12.1f %12.1f %10.3f %6d %12s %14s %20s\n", n, cap / 1048576.0, peak / 1048576.0, fixed / 1048576.0,
+    char job_text[64];
+    std::snprintf(job_text, sizeof job_text, "%.1f (%.1f)", capped_seconds, free_seconds);
+    std::printf("%5u %10.1f %12.1f %12.1f %10.3f %6d %12s %14s %16s %20s\n", n, cap / 1048576.0, peak / 1048576.0, fixed / 1048576.0,
                 cap > 0 ? double(fixed) / double(cap) : 0.0, capped.status, same_single ? "same" : "DIFF", same_free ? "same" : "DIFF",
-                alone_text);
+                job_text, alone_text);
     if (!ok) std::printf("%s", capped.err.c_str());
     std::fflush(stdout);
   }
