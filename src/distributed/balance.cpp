@@ -4,6 +4,9 @@
 
 #include <tbb/parallel_for.h>
 
+#include <memory>
+
+#include "core/progress.h"
 #include "distributed/partition.h"
 #include "tree/cell_range.h"
 #include "volume/voxel_type.h"
@@ -54,8 +57,11 @@ std::vector<uint64_t> range_weights(const Volume& volume, const std::vector<doub
   return w;
 }
 
-std::vector<uint64_t> count_active_cells(const Volume& volume, std::span<const uint64_t> bricks, const std::vector<double>& isovalues) {
+std::vector<uint64_t> count_active_cells(const Volume& volume, std::span<const uint64_t> bricks, const std::vector<double>& isovalues,
+                                         bool show_progress) {
   std::vector<uint64_t> counts(bricks.size(), 0);
+  std::unique_ptr<Progress> progress;
+  if (show_progress) progress = std::make_unique<Progress>("counting active cells", bricks.size());
   const Dims cells = volume.cell_dims();
   const uint32_t edge = volume.grid().edge;
   dispatch_voxel_type(volume.type(), [&](auto tag) {
@@ -66,8 +72,10 @@ std::vector<uint64_t> count_active_cells(const Volume& volume, std::span<const u
         for (double q : isovalues) n += double(r.min) <= q && q <= double(r.max);
       });
       counts[i] = n;
+      if (progress) progress->advance();
     });
   });
+  if (progress) progress->finish();
   return counts;
 }
 

@@ -27,8 +27,10 @@ std::vector<uint64_t> bricks_meeting(const Volume& volume, const std::vector<dou
 std::vector<uint64_t> range_weights(const Volume& volume, const std::vector<double>& isovalues);
 
 // Active cells of each of `bricks` (in that order), summed over the isovalues: cells whose eight
-// corners' min <= q <= max (tree/cell_range.h, the trees' own test). Reads those bricks, in parallel.
-std::vector<uint64_t> count_active_cells(const Volume& volume, std::span<const uint64_t> bricks, const std::vector<double>& isovalues);
+// corners' min <= q <= max (tree/cell_range.h, the trees' own test). Reads those bricks, in parallel,
+// with a progress meter on stderr when asked.
+std::vector<uint64_t> count_active_cells(const Volume& volume, std::span<const uint64_t> bricks, const std::vector<double>& isovalues,
+                                         bool show_progress = false);
 
 // The whole per-brick active-cell weights in one process (the MPI preprocess splits this work).
 std::vector<uint64_t> active_weights(const Volume& volume, const std::vector<double>& isovalues);

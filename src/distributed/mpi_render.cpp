@@ -156,7 +156,7 @@ nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_p
     checked_count(candidates.size(), "active-cell counts");
     std::vector<uint64_t> mine;
     for (size_t i = size_t(w.rank); i < candidates.size(); i += size_t(w.size)) mine.push_back(candidates[i]);
-    const std::vector<uint64_t> mine_counts = count_active_cells(counter, mine, partitioning.isovalues);
+    const std::vector<uint64_t> mine_counts = count_active_cells(counter, mine, partitioning.isovalues, options.show_progress && w.rank == 0);
     balance_bytes = counter.bytes_touched();
     counts.assign(candidates.size(), 0);
     for (size_t k = 0; k < mine.size(); ++k) counts[size_t(w.rank) + k * size_t(w.size)] = mine_counts[k];
