@@ -3,9 +3,12 @@
 
 #include <algorithm>
 #include <climits>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+
+#include <sys/resource.h>
 
 #include "core/error.h"
 #include "core/output_file.h"
@@ -69,6 +72,14 @@ void collectively(const World& w, F&& f) {
   agree(w, nullptr);
 }
 
+// CPU seconds of this process, all threads: a rank's work even when ranks share cores (wall time
+// then also counts the time a rank waited for one).
+double cpu_seconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + 1e-6 * double(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
+
 int checked_count(uint64_t n, const char* what) {
   if (n > uint64_t(INT_MAX))
     throw Error(std::string(what) + ": " + std::to_string(n) + " elements in one MPI message, more than MPI's int counts allow", 2);
@@ -124,14 +135,50 @@ void check_partition_volume(const Partition& p, const Volume& v, const std::stri
 }  // namespace
 
 nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_path, const std::string& directory,
-                                      TreeBuildOptions options) {
+                                      TreeBuildOptions options, const PartitionOptions& partitioning) {
   const World w(comm);
   const double start = now_seconds();
   std::unique_ptr<Volume> volume;
   Partition partition;
+  // Active-cell weights: each rank counts every size-th brick that can hold active cells.
+  std::vector<uint64_t> candidates, counts;
+  uint64_t balance_bytes = 0;
   collectively(w, [&] {
+    if (partitioning.balance != BalanceMode::cells && partitioning.isovalues.empty())
+      throw Error(std::string("--balance ") + balance_mode_name(partitioning.balance) + " needs the isovalues to weigh (--balance-iso)", 2);
+    for (double q : partitioning.isovalues)
+      if (!std::isfinite(q)) throw Error("--balance-iso: isovalues must be finite numbers", 2);
     volume = std::make_unique<Volume>(volume_path);
-    partition = split_bricks(volume->grid(), uint32_t(w.size));
+    if (partitioning.balance != BalanceMode::active) return;
+    // Its own reader, so that what the tree build touches below is this rank's bricks alone.
+    const Volume counter(volume_path);
+    candidates = bricks_meeting(counter, partitioning.isovalues);
+    checked_count(candidates.size(), "active-cell counts");
+    std::vector<uint64_t> mine;
+    for (size_t i = size_t(w.rank); i < candidates.size(); i += size_t(w.size)) mine.push_back(candidates[i]);
+    const std::vector<uint64_t> mine_counts = count_active_cells(counter, mine, partitioning.isovalues, options.show_progress && w.rank == 0);
+    balance_bytes = counter.bytes_touched();
+    counts.assign(candidates.size(), 0);
+    for (size_t k = 0; k < mine.size(); ++k) counts[size_t(w.rank) + k * size_t(w.size)] = mine_counts[k];
+  });
+  if (partitioning.balance == BalanceMode::active)
+    MPI_Allreduce(MPI_IN_PLACE, counts.data(), int(counts.size()), MPI_UINT64_T, MPI_SUM, comm);
+  const double balance_seconds = now_seconds() - start;
+  collectively(w, [&] {
+    if (partitioning.balance == BalanceMode::cells) {
+      partition = split_bricks(volume->grid(), uint32_t(w.size));
+    } else {
+      std::vector<uint64_t> weights;
+      if (partitioning.balance == BalanceMode::ranges) {
+        weights = range_weights(*volume, partitioning.isovalues);
+      } else {
+        weights.assign(volume->grid().brick_count(), 0);
+        for (size_t i = 0; i < candidates.size(); ++i) weights[candidates[i]] = counts[i];
+      }
+      partition = split_bricks_weighted(volume->grid(), uint32_t(w.size), weights);
+      partition.balance = balance_mode_name(partitioning.balance);
+      partition.balance_isovalues = partitioning.isovalues;
+    }
     partition.volume_name = fs::path(volume_path).filename().string();
     partition.volume_fingerprint = volume->fingerprint();
     partition.tree_variant = tree_variant_name(options.variant);
@@ -213,6 +260,8 @@ nlohmann::json preprocess_distributed(MPI_Comm comm, const std::string& volume_p
   mine["bytes_touched"] = volume->bytes_touched();
   mine["bricks_touched"] = volume->bricks_touched();
   mine["ghost_bytes_sent"] = outgoing.size();
+  mine["balance_seconds"] = balance_seconds;
+  mine["balance_bytes_touched"] = balance_bytes;
   const std::vector<nlohmann::json> ranks = gather_json(w, mine);
   nlohmann::json result = nlohmann::json::object();
   collectively(w, [&] {
@@ -255,14 +304,18 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
   });
   if (w.rank != 0) job.png_path.clear(), job.depth_path.clear();
   struct FrameCost {
-    double render = 0, wait = 0, composite = 0;
+    double render = 0, render_cpu = 0, wait = 0, composite = 0;
     uint64_t bytes_sent = 0;
   };
   std::vector<FrameCost> costs;
   Image result, scratch;
+  // CPU time between the end of one frame's compositing and the next frame's hook: its render
+  // (the first frame's also holds the query and layers, when the session makes them lazily).
+  double cpu_mark = 0;
   job.after_render = [&](uint32_t, FrameResult& f) {
     FrameCost cost;
     cost.render = f.seconds;
+    cost.render_cpu = cpu_seconds() - cpu_mark;
     double t = now_seconds();
     agree(w, nullptr);  // every rank rendered its block (a failed one joins here with its error)
     cost.wait = now_seconds() - t;
@@ -326,9 +379,11 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
     }
     cost.composite = now_seconds() - t;
     costs.push_back(cost);
+    cpu_mark = cpu_seconds();
   };
   nlohmann::json report;
   try {
+    cpu_mark = cpu_seconds();
     report = run_render_job(*session, job);
   } catch (const DistributedError&) {
     throw;
@@ -344,10 +399,11 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
   nlohmann::json mine;
   uint64_t active = 0;
   for (uint64_t a : session->active_cells()) active += a;
-  std::vector<double> render_seconds, compositing_seconds, wait_seconds;
+  std::vector<double> render_seconds, render_cpu_seconds, compositing_seconds, wait_seconds;
   std::vector<uint64_t> bytes_sent;
   for (const FrameCost& c : costs) {
     render_seconds.push_back(c.render);
+    render_cpu_seconds.push_back(c.render_cpu);
     compositing_seconds.push_back(c.composite);
     wait_seconds.push_back(c.wait);
     bytes_sent.push_back(c.bytes_sent);
@@ -370,6 +426,8 @@ nlohmann::json render_distributed(MPI_Comm comm, RenderJob job, const Distribute
           {"layer_seconds", session->layer_seconds()},
           {"render_seconds", median(render_seconds)},
           {"render_seconds_per_frame", render_seconds},
+          {"render_cpu_seconds", median(render_cpu_seconds)},
+          {"render_cpu_seconds_per_frame", render_cpu_seconds},
           {"wait_seconds_per_frame", wait_seconds},
           {"compositing_seconds_per_frame", compositing_seconds},
           {"bytes_sent_per_frame", bytes_sent}};
