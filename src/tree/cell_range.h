@@ -96,14 +96,16 @@ inline void read_group(const BrickView& view, uint64_t lx, uint64_t ly, uint64_t
 
 // u8 groups of 8 whole cells, vectorised: bit k of the result is set when cell k (k = dx + 2 dy +
 // 4 dz) has min <= low and max >= high. `p` is the group's first voxel; the 3x3x3 voxels are read
-// as nine 3-byte rows and reduced with byte-wise min/max along x, y, then z in SSE registers,
-// which is what makes the grouped trees' per-entry test cheap for the common 8-bit volumes.
-// `four_byte_rows`: each row may be read as 4 bytes (the fourth lies inside the brick).
-inline uint32_t full_group_active_mask_u8(const uint8_t* p, uint64_t row, uint64_t slice, bool four_byte_rows,
-                                          uint8_t low, uint8_t high) {
+// as nine 3-byte rows, one row per 32-bit lane, and reduced with byte-wise min/max along x, y and
+// then z for both cell layers at once, so the test and the mask are one compare and one movemask
+// for all eight cells: what makes the grouped trees' per-entry test cheap for 8-bit volumes.
+// `FourByteRows`: each row may be read as 4 bytes (the fourth lies inside the brick).
+template <bool FourByteRows>
+inline uint32_t full_group_active_mask_u8(const uint8_t* p, uint64_t row, uint64_t slice, __m128i q_low,
+                                          __m128i q_high) {
   auto load_row = [&](const uint8_t* r) -> int {
     uint32_t v;
-    if (four_byte_rows) {
+    if constexpr (FourByteRows) {
       std::memcpy(&v, r, 4);
     } else {
       uint16_t two;
@@ -123,17 +125,14 @@ inline uint32_t full_group_active_mask_u8(const uint8_t* p, uint64_t row, uint64
     lo_y[z] = _mm_min_epu8(lo_x, _mm_srli_si128(lo_x, 4));
     hi_y[z] = _mm_max_epu8(hi_x, _mm_srli_si128(hi_x, 4));
   }
-  const __m128i q_low = _mm_set1_epi8(char(low)), q_high = _mm_set1_epi8(char(high)), zero = _mm_setzero_si128();
-  uint32_t mask = 0;
-  for (int dz = 0; dz < 2; ++dz) {
-    const __m128i mn = _mm_min_epu8(lo_y[dz], lo_y[dz + 1]), mx = _mm_max_epu8(hi_y[dz], hi_y[dz + 1]);
-    // min <= low  <=>  saturating min - low == 0;  max >= high  <=>  high - max == 0.
-    const __m128i ok = _mm_and_si128(_mm_cmpeq_epi8(_mm_subs_epu8(mn, q_low), zero),
-                                     _mm_cmpeq_epi8(_mm_subs_epu8(q_high, mx), zero));
-    const uint32_t m = uint32_t(_mm_movemask_epi8(ok));  // bit 4 dy + dx
-    mask |= ((m & 3u) | ((m >> 2) & 0xCu)) << (4 * dz);
-  }
-  return mask;
+  // Lanes dy + 2 dz: layer dz of cells from slices dz and dz + 1.
+  const __m128i mn = _mm_min_epu8(_mm_unpacklo_epi64(lo_y[0], lo_y[1]), _mm_unpacklo_epi64(lo_y[1], lo_y[2]));
+  const __m128i mx = _mm_max_epu8(_mm_unpacklo_epi64(hi_y[0], hi_y[1]), _mm_unpacklo_epi64(hi_y[1], hi_y[2]));
+  // min <= low and max >= high  <=>  both saturating differences (min - low, high - max) are 0.
+  const __m128i off = _mm_or_si128(_mm_subs_epu8(mn, q_low), _mm_subs_epu8(q_high, mx));
+  uint32_t m = uint32_t(_mm_movemask_epi8(_mm_cmpeq_epi8(off, _mm_setzero_si128()))) & 0x3333u;  // bit 4 lane + dx
+  m = (m | (m >> 2)) & 0x0F0Fu;
+  return (m | (m >> 4)) & 0xFFu;
 }
 
 }  // namespace matryoshka

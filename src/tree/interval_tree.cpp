@@ -234,6 +234,29 @@ class TreeQuery {
     batch_[batch_size_++] = {x, y, z};
     if (batch_size_ == kBatch) flush();
   }
+  // The cells k (bit k of `mask`, k = dx + 2 dy + 4 dz) of the group whose first cell is `first`
+  // = (x, y, z, 0), in ascending k. Branch-free: every one of the 8 cells is stored, as 16 bytes,
+  // at the byte offset where it goes if its bit is set (kGroupEmitOffsets), so a cell whose bit is
+  // clear is overwritten by the next one or lies past the end (the batch has a spare cell).
+  void emit_group(__m128i first, uint32_t mask) {
+    alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
+                                                                {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
+    if (batch_size_ > kBatch - 8) flush();
+    uint8_t* const out = reinterpret_cast<uint8_t*>(batch_.data() + batch_size_);
+    const uint8_t* at = kGroupEmitOffsets[mask].data();
+    for (int c = 0; c < 8; ++c)
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(out + at[c]),
+                       _mm_add_epi32(first, _mm_load_si128(reinterpret_cast<const __m128i*>(kCellOffsets[c]))));
+    batch_size_ += size_t(std::popcount(mask));
+    if (batch_size_ == kBatch) flush();
+  }
+  // [mask][k]: sizeof(ActiveCell) times the number of set bits of `mask` below bit k.
+  static constexpr auto kGroupEmitOffsets = [] {
+    std::array<std::array<uint8_t, 8>, 256> t{};
+    for (uint32_t m = 0; m < 256; ++m)
+      for (uint32_t k = 0; k < 8; ++k) t[m][k] = uint8_t(sizeof(ActiveCell) * std::popcount(m & ((1u << k) - 1)));
+    return t;
+  }();
   void flush() {
     if (batch_size_) {
       stats_.active_cells += batch_size_;
@@ -261,6 +284,7 @@ class TreeQuery {
   void entries(int list, uint64_t begin, uint64_t end, bool test);
   template <typename T>
   void group_entries(int list, uint64_t begin, uint64_t end);
+  void group_entries_u8(int array, uint64_t begin, uint64_t end);
   template <typename T>
   void constant_groups(uint64_t begin, uint64_t end);
   template <typename T>
@@ -283,7 +307,7 @@ class TreeQuery {
     if (begin < end) work_.push_back({list, begin, end, test});
   }
 
-  std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch);
+  std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch + 1);  // + 1: emit_group's 16-byte stores
   size_t batch_size_ = 0;
   QueryStats stats_;
   std::vector<WorkRange> work_;
@@ -297,18 +321,43 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
   stats_.entries += end - begin;
   const IsoTest<T> iso(q_);
   if (header_.variant == TreeVariant::normal) {
+    // The tree's constants in locals: the compiler cannot keep members in registers across the
+    // stores of cells (they might alias).
+    const uint8_t* const refs = refs_[array];
+    const uint64_t rb = header_.ref_bytes, rmask = ref_mask_;
+    const uint32_t b0 = bits_[0], b01 = bits_[0] + bits_[1];
+    const uint64_t m0 = (1ull << bits_[0]) - 1, m1 = (1ull << bits_[1]) - 1;
+    const uint64_t cx = cells_[0], cy = cells_[1], cz = cells_[2];
+    auto cell_at = [&](uint64_t i, uint64_t& x, uint64_t& y, uint64_t& z) {
+      uint64_t v;
+      std::memcpy(&v, refs + i * rb, 8);
+      v &= rmask;
+      x = v & m0, y = (v >> b0) & m1, z = v >> b01;
+      if ((x >= cx) | (y >= cy) | (z >= cz))
+        fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (cell outside the volume)");
+    };
+    if (!test) {
+      // Active untested: straight into the batch, a batch-full at a time.
+      for (uint64_t i = begin; i < end;) {
+        const uint64_t n = std::min<uint64_t>(end - i, kBatch - batch_size_);
+        ActiveCell* out = batch_.data() + batch_size_;
+        for (uint64_t j = 0; j < n; ++j) {
+          uint64_t x, y, z;
+          cell_at(i + j, x, y, z);
+          out[j] = {uint32_t(x), uint32_t(y), uint32_t(z)};
+        }
+        batch_size_ += n, i += n;
+        if (batch_size_ == kBatch) flush();
+      }
+      return;
+    }
     for (uint64_t i = begin; i < end; ++i) {
       uint64_t x, y, z;
-      unpack(ref(array, i), x, y, z);
-      if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
-        fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (cell outside the volume)");
-      if (test) {
-        const BrickView& b = accessor_.brick_of_cell(x, y, z);
-        const CellRange<T> r = BrickCells<T>(b).cell(x - b.origin[0], y - b.origin[1], z - b.origin[2]);
-        ++stats_.cells_tested;
-        if (!iso.active(r.min, r.max)) continue;
-      }
-      emit(uint32_t(x), uint32_t(y), uint32_t(z));
+      cell_at(i, x, y, z);
+      const BrickView& b = accessor_.brick_of_cell(x, y, z);
+      const CellRange<T> r = BrickCells<T>(b).cell(x - b.origin[0], y - b.origin[1], z - b.origin[2]);
+      ++stats_.cells_tested;
+      if (iso.active(r.min, r.max)) emit(uint32_t(x), uint32_t(y), uint32_t(z));
     }
     return;
   }
@@ -356,6 +405,9 @@ template <typename T>
 void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
   const int array = list == 1 ? 1 : 0;
   const bool ordered = header_.variant == TreeVariant::ordered && list != 2;
+  if constexpr (std::is_same_v<T, uint8_t>) {
+    if (!(ordered && walk_u8_orders_)) return group_entries_u8(array, begin, end);
+  }
   if (ordered) tree_.ensure_verified(kSectionLowOrders + array, begin * kOrderBytes, end * kOrderBytes + 8);
   const IsoTest<T> iso(q_);
   if (iso.never) return;
@@ -413,7 +465,7 @@ void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
     const bool has[3] = {x + 1 < cells_[0], y + 1 < cells_[1], z + 1 < cells_[2]};
     if constexpr (std::is_same_v<T, uint8_t>) {
       const uint8_t* p = current.data + lz * slice + ly * row + lx;
-      if (ordered && walk_u8_orders_) {
+      if (ordered) {  // walk_u8_orders_: otherwise group_entries_u8 has the entries
         // The list's order, cell by cell; the absent cells of a partial group come last.
         const int valid = (1 + has[0]) * (1 + has[1]) * (1 + has[2]);
         // Cells are read two at a time (one SSE compare for both).
@@ -431,15 +483,6 @@ void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
           if ((t & 3u) == 3u) emit(uint32_t(x + (c0 & 1)), uint32_t(y + ((c0 >> 1) & 1)), uint32_t(z + (c0 >> 2)));
           if (!pair || !(t & (stop_bit << 2))) break;
           if ((t >> 2) == 3u) emit(uint32_t(x + (c1 & 1)), uint32_t(y + ((c1 >> 1) & 1)), uint32_t(z + (c1 >> 2)));
-        }
-        continue;
-      }
-      if (has[0] && has[1] && has[2]) {
-        // All eight cells at once in SSE registers.
-        tested += 8;
-        for (uint32_t m = full_group_active_mask_u8(p, row, slice, lx + 3 < row, iso.low, iso.high); m; m &= m - 1) {
-          const uint32_t c = uint32_t(__builtin_ctz(m));
-          emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
         }
         continue;
       }
@@ -471,6 +514,132 @@ void TreeQuery::group_entries(int list, uint64_t begin, uint64_t end) {
           emit(uint32_t(x + (c & 1)), uint32_t(y + ((c >> 1) & 1)), uint32_t(z + (c >> 2)));
       }
     }
+  }
+  stats_.cells_tested += tested;
+}
+
+// u8 groups, each tested whole (all eight cells at once in SSE registers), the default for the
+// grouped and ordered trees. Where the time went before (callgrind, aneurism, all 256 queries):
+// decoding each reference twice (once to prefetch, once to test), per-cell branches to emit and
+// member loads the compiler could not hoist. Here entries go in blocks: one pass decodes a block's
+// references into voxel addresses and requests their rows (software prefetch), the next tests the
+// block before and stores its cells branch-free, so each block's voxels are on their way while the
+// block before it is tested.
+void TreeQuery::group_entries_u8(int array, uint64_t begin, uint64_t end) {
+  const IsoTest<uint8_t> iso(q_);
+  if (iso.never) return;
+  const Volume& volume = accessor_.volume();
+  const BrickGrid& grid = volume.grid();
+  const bool advise = volume_may_not_fit_in_memory(volume);  // see group_entries
+  const uint8_t* const refs = refs_[array];
+  const uint64_t rb = header_.ref_bytes, rmask = ref_mask_;
+  const uint32_t b0 = bits_[0], b01 = bits_[0] + bits_[1], shift = grid.shift;
+  const uint64_t m0 = (1ull << bits_[0]) - 1, m1 = (1ull << bits_[1]) - 1;
+  const uint64_t cx = cells_[0], cy = cells_[1], cz = cells_[2], n0 = grid.counts[0], n1 = grid.counts[1];
+  const __m128i q_low = _mm_set1_epi8(char(iso.low)), q_high = _mm_set1_epi8(char(iso.high));
+  enum : uint32_t { kFull = 0, kFullThreeByteRows = 1, kPartial = 2 };
+  struct Slot {
+    alignas(16) uint32_t first[4];  // the group's first cell (x, y, z, 0)
+    const uint8_t* p;               // its first voxel
+    uint32_t row, slice;
+    uint32_t kind;
+    uint32_t has;  // kPartial: bits 0-2 set when the group has a second cell along x, y, z
+  };
+  constexpr uint64_t kBlock = 32;
+  Slot slots[2][kBlock];
+  // The current brick: its data, first cell, strides, and the group positions (brick-local first
+  // cells) below which a group is whole and read fast, and inside the brick. A value, not
+  // captured state, so that the decoding loop keeps it in registers.
+  struct Brick {
+    const uint8_t* data = nullptr;
+    uint64_t ox = 0, oy = 0, oz = 0, row = 0, slice = 0;
+    uint64_t fast[3] = {0, 0, 0}, owned[3] = {0, 0, 0};  // all 0: the first entry enters its brick
+  };
+  auto enter_brick = [&](uint64_t i, uint64_t x, uint64_t y, uint64_t z) __attribute__((noinline)) {
+    if ((x >= cx) | (y >= cy) | (z >= cz))
+      fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
+    const uint64_t index = (x >> shift) + n0 * ((y >> shift) + n1 * (z >> shift));
+    const BrickView& view = accessor_.get(index);
+    if (advise) volume.prefetch_brick(index);
+    Brick b;
+    b.data = view.data;
+    b.ox = view.origin[0], b.oy = view.origin[1], b.oz = view.origin[2];
+    b.row = view.extent[0], b.slice = b.row * view.extent[1];
+    const uint64_t o[3] = {b.ox, b.oy, b.oz}, c[3] = {cx, cy, cz};
+    for (int a = 0; a < 3; ++a) {
+      b.owned[a] = std::min<uint64_t>(grid.edge, c[a] - o[a]);
+      b.fast[a] = std::min<uint64_t>(b.owned[a], c[a] - 1 - o[a]);  // x + 1 < cx: a second cell
+    }
+    b.fast[0] = std::min<uint64_t>(b.fast[0], b.row >= 3 ? b.row - 3 : 0);  // the row's 4th byte in the row
+    return b;
+  };
+  Brick brick;
+  auto decode = [&](uint64_t from, uint64_t to, Slot* out) __attribute__((always_inline)) {
+    Brick b = brick;
+    for (uint64_t i = from; i < to; ++i, ++out) {
+      uint64_t v;
+      std::memcpy(&v, refs + i * rb, 8);
+      v &= rmask;
+      const uint64_t x = (v & m0) << 1, y = ((v >> b0) & m1) << 1, z = (v >> b01) << 1;
+      uint64_t lx = x - b.ox, ly = y - b.oy, lz = z - b.oz;  // wrap to huge when below the brick
+      uint32_t kind = kFull, has = 7;
+      if ((lx >= b.fast[0]) | (ly >= b.fast[1]) | (lz >= b.fast[2])) [[unlikely]] {
+        if ((lx >= b.owned[0]) | (ly >= b.owned[1]) | (lz >= b.owned[2])) {
+          b = enter_brick(i, x, y, z);
+          lx = x - b.ox, ly = y - b.oy, lz = z - b.oz;
+        }
+        has = uint32_t(x + 1 < cx) | uint32_t(y + 1 < cy) << 1 | uint32_t(z + 1 < cz) << 2;
+        kind = has != 7 ? kPartial : lx + 3 < b.row ? kFull : kFullThreeByteRows;
+      }
+      const uint8_t* p = b.data + lz * b.slice + ly * b.row + lx;
+      out->first[0] = uint32_t(x), out->first[1] = uint32_t(y), out->first[2] = uint32_t(z), out->first[3] = 0;
+      out->p = p;
+      out->row = uint32_t(b.row), out->slice = uint32_t(b.slice);
+      out->kind = kind, out->has = has;
+      // The first and last line of each slice's three rows (69 bytes in a brick of 32: a third
+      // line in between only when the rows start in the last 4 bytes of a line).
+      for (uint64_t k = 0; k < 3; ++k) {
+        __builtin_prefetch(p + k * b.slice);
+        __builtin_prefetch(p + k * b.slice + 2 * b.row + 2);
+      }
+    }
+    brick = b;
+  };
+  uint64_t tested = 0;
+  auto test = [&](const Slot* in, uint64_t n) __attribute__((always_inline)) {
+    for (uint64_t j = 0; j < n; ++j) {
+      const Slot& s = in[j];
+      const __m128i first = _mm_load_si128(reinterpret_cast<const __m128i*>(s.first));
+      if (s.kind == kFull) [[likely]] {
+        tested += 8;
+        emit_group(first, full_group_active_mask_u8<true>(s.p, s.row, s.slice, q_low, q_high));
+        continue;
+      }
+      if (s.kind == kFullThreeByteRows) {
+        tested += 8;
+        emit_group(first, full_group_active_mask_u8<false>(s.p, s.row, s.slice, q_low, q_high));
+        continue;
+      }
+      // A partial group on a far face: its valid cells one by one.
+      uint32_t mask = 0;
+      for (uint32_t c = 0; c < 8; ++c) {
+        const uint32_t dx = c & 1, dy = (c >> 1) & 1, dz = c >> 2;
+        if ((dx && !(s.has & 1u)) || (dy && !(s.has & 2u)) || (dz && !(s.has & 4u))) continue;
+        const uint64_t corners = cell_corners_u8(s.p + dz * s.slice + dy * s.row + dx, s.row, s.slice);
+        ++tested;
+        if ((two_cell_test_u8(corners, corners, q_low, q_high) & 3u) == 3u) mask |= 1u << c;
+      }
+      emit_group(first, mask);
+    }
+  };
+  // No brick yet: every limit 0 sends the first entry to enter_brick.
+  uint64_t block_begin = begin, block_end = std::min(end, begin + kBlock);
+  decode(block_begin, block_end, slots[0]);
+  for (int which = 0; block_begin < end; which ^= 1) {
+    const uint64_t next_end = std::min(end, block_end + kBlock);
+    decode(block_end, next_end, slots[which ^ 1]);
+    test(slots[which], block_end - block_begin);
+    block_begin = block_end, block_end = next_end;
   }
   stats_.cells_tested += tested;
 }
@@ -561,6 +730,10 @@ void TreeQuery::constant_groups(uint64_t begin, uint64_t end) {
       fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
     const uint64_t x1 = std::min<uint64_t>(x + e, cells_[0]), y1 = std::min<uint64_t>(y + e, cells_[1]),
                    z1 = std::min<uint64_t>(z + e, cells_[2]);
+    if (e == 2 && x1 == x + 2 && y1 == y + 2 && z1 == z + 2) {  // a whole group: eight stores
+      emit_group(_mm_setr_epi32(int(x), int(y), int(z), 0), 0xFFu);
+      continue;
+    }
     for (uint64_t cz = z; cz < z1; ++cz)
       for (uint64_t cy = y; cy < y1; ++cy)
         for (uint64_t cx = x; cx < x1; ++cx) emit(uint32_t(cx), uint32_t(cy), uint32_t(cz));
