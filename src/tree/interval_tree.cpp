@@ -238,7 +238,7 @@ class TreeQuery {
   // = (x, y, z, 0), in ascending k. Branch-free: every one of the 8 cells is stored, as 16 bytes,
   // at the byte offset where it goes if its bit is set (kGroupEmitOffsets), so a cell whose bit is
   // clear is overwritten by the next one or lies past the end (the batch has a spare cell).
-  void emit_group(__m128i first, uint32_t mask) {
+  __attribute__((always_inline)) void emit_group(__m128i first, uint32_t mask) {
     alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
                                                                 {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
     if (batch_size_ > kBatch - 8) flush();
@@ -722,14 +722,20 @@ void TreeQuery::constant_groups(uint64_t begin, uint64_t end) {
   if (begin >= end) return;
   tree_.ensure_verified(kSectionLowRefs, begin * header_.ref_bytes, end * header_.ref_bytes + 8);
   stats_.entries += end - begin;
+  // Constants in locals, as in entries().
+  const uint8_t* const refs = refs_[0];
+  const uint64_t rb = header_.ref_bytes, rmask = ref_mask_, e = record_edge_;
+  const uint32_t b0 = bits_[0], b01 = bits_[0] + bits_[1];
+  const uint64_t m0 = (1ull << bits_[0]) - 1, m1 = (1ull << bits_[1]) - 1;
+  const uint64_t cx = cells_[0], cy = cells_[1], cz = cells_[2];
   for (uint64_t i = begin; i < end; ++i) {
-    uint64_t gx, gy, gz;
-    unpack(ref(0, i), gx, gy, gz);
-    const uint64_t e = record_edge_, x = e * gx, y = e * gy, z = e * gz;
-    if (x >= cells_[0] || y >= cells_[1] || z >= cells_[2])
+    uint64_t v;
+    std::memcpy(&v, refs + i * rb, 8);
+    v &= rmask;
+    const uint64_t x = e * (v & m0), y = e * ((v >> b0) & m1), z = e * (v >> b01);
+    if ((x >= cx) | (y >= cy) | (z >= cz))
       fail(tree_.path(), "corrupted reference " + std::to_string(i) + " (group outside the volume)");
-    const uint64_t x1 = std::min<uint64_t>(x + e, cells_[0]), y1 = std::min<uint64_t>(y + e, cells_[1]),
-                   z1 = std::min<uint64_t>(z + e, cells_[2]);
+    const uint64_t x1 = std::min<uint64_t>(x + e, cx), y1 = std::min<uint64_t>(y + e, cy), z1 = std::min<uint64_t>(z + e, cz);
     if (e == 2 && x1 == x + 2 && y1 == y + 2 && z1 == z + 2) {  // a whole group: eight stores
       emit_group(_mm_setr_epi32(int(x), int(y), int(z), 0), 0xFFu);
       continue;
