@@ -108,17 +108,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         return false;
     return true;
   };
-  // Whether every pixel of [i0, i1] x [j0, j1] (inside the image) is opaque.
-  auto box_is_opaque = [&](int32_t i0, int32_t i1, int32_t j0, int32_t j1) {
-    for (uint32_t ty = uint32_t(j0) / kTile; ty <= uint32_t(j1) / kTile; ++ty)
-      for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
-        const uint64_t t = uint64_t(ty) * tiles_x + tx;
-        const TileRect r = tile_rect(t);
-        if (std::atomic_ref<uint32_t>(opaque_pixels[t]).load(std::memory_order_relaxed) == r.pixels()) continue;
-        if (!all_opaque(t, r, std::max(i0, r.x0), std::min(i1, r.x1), std::max(j0, r.y0), std::min(j1, r.y1))) return false;
-      }
-    return true;
-  };
   // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
   // every tile (and pixel) sees the same front-to-back sequence as with the whole order at once,
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
@@ -142,7 +131,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     };
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
       uint64_t* counts = cursor.data() + uint64_t(part) * tile_count;
-      uint64_t no_pixel = 0, culled = 0;
+      uint64_t no_pixel = 0;
       const auto [begin, end] = part_range(part);
       for (size_t v = begin; v < end; ++v) {
         const CellVisit& c = chunk[v];
@@ -158,20 +147,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         }
         const std::array<int32_t, 4> box{int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
                                          int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
-        // Already hidden by the chunks drawn before this one (none is being drawn now): the tile
-        // loop would cull it too, so it is left out before it is binned.
-        if (box_is_opaque(box[0], box[1], box[2], box[3])) {
-          ++culled;
-          bounds[v] = {1, 0, 1, 0};
-          continue;
-        }
         bounds[v] = box;
         for (uint32_t ty = uint32_t(box[2]) / kTile; ty <= uint32_t(box[3]) / kTile; ++ty)
           for (uint32_t tx = uint32_t(box[0]) / kTile; tx <= uint32_t(box[1]) / kTile; ++tx) ++counts[uint64_t(ty) * tiles_x + tx];
       }
-      FrameStats& st = local_stats.local();
-      st.cells_no_pixel += no_pixel;
-      st.cells_culled += culled;
+      local_stats.local().cells_no_pixel += no_pixel;
     });
     tile_start.resize(tile_count + 1);
     uint64_t total_entries = 0;
@@ -373,7 +353,15 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     const double i_lo = std::max(0.0, std::ceil(a_min - 0.5 - eps)), i_hi = std::min(double(camera.width) - 1, std::floor(a_max - 0.5 + eps));
     const double j_lo = std::max(0.0, std::ceil(b_min - 0.5 - eps)), j_hi = std::min(double(camera.height) - 1, std::floor(b_max - 0.5 + eps));
     if (i_lo > i_hi || j_lo > j_hi) return true;  // covers no pixel centre: nothing inside can show
-    return box_is_opaque(int32_t(i_lo), int32_t(i_hi), int32_t(j_lo), int32_t(j_hi));
+    const int32_t i0 = int32_t(i_lo), i1 = int32_t(i_hi), j0 = int32_t(j_lo), j1 = int32_t(j_hi);
+    for (uint32_t ty = uint32_t(j0) / kTile; ty <= uint32_t(j1) / kTile; ++ty)
+      for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
+        const uint64_t t = uint64_t(ty) * tiles_x + tx;
+        const TileRect r = tile_rect(t);
+        if (std::atomic_ref<uint32_t>(opaque_pixels[t]).load(std::memory_order_relaxed) == r.pixels()) continue;
+        if (!all_opaque(t, r, std::max(i0, r.x0), std::min(i1, r.x1), std::max(j0, r.y0), std::min(j1, r.y1))) return false;
+      }
+    return true;
   };
   auto enter_layer = [&](uint64_t l) -> bool {
     if (!scene.layer_culling || l == 0) return true;
