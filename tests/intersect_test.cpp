@@ -239,6 +239,42 @@ TEST(Intersect, FasterMethodsStayWithinTheirStatedBounds) {
   EXPECT_GT(marmitt_checked, 2000);
 }
 
+// The shortcut for one Bernstein sign change (one bracketed solve over the whole segment) against
+// the long-double reference, on cubics built to take it: a root at r and the other two outside
+// [0, L] or complex, so that f has 0, 1 or 2 critical points inside the segment (with two, the
+// general path would have solved on a smaller bracket). Scales from 1e-30 to 1e30 and offsets.
+TEST(Intersect, OneBernsteinSignChangeIsOneRootWhereverTheCriticalPointsAre) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(0, 1), w(-1, 1);
+  int taken = 0, with_critical = 0;
+  for (int trial = 0; trial < 200000; ++trial) {
+    const double length = 0.05 + 1.7 * u(rng);
+    const double r = length * (0.001 + 0.998 * u(rng));
+    // (s - r) times a quadratic s^2 + p s + q with no root in [0, L], scaled.
+    const double p = 6 * w(rng), q = 4 * w(rng) + p * p / 4 * (trial % 3 == 0 ? 1.2 : 0.2);
+    const double scale = std::pow(10.0, std::round(60 * u(rng)) - 30) * (w(rng) < 0 ? -1 : 1);
+    Cubic f{scale, scale * (p - r), scale * (q - p * r), -scale * q * r};
+    double b[4];
+    {
+      const double l2 = length * length, l3 = l2 * length;
+      b[0] = f.d, b[1] = f.d + f.c * length / 3, b[2] = b[1] + (f.c * length + f.b * l2) / 3,
+      b[3] = f.d + f.c * length + f.b * l2 + f.a * l3;
+    }
+    const int changes = int((b[0] < 0) != (b[1] < 0)) + int((b[1] < 0) != (b[2] < 0)) + int((b[2] < 0) != (b[3] < 0));
+    if (changes != 1) continue;
+    ++taken;
+    double crit[2];
+    const int nc = quadratic_roots(3 * f.a, 2 * f.b, f.c, crit);
+    for (int i = 0; i < nc; ++i) with_critical += crit[i] > 0 && crit[i] < length;
+    double e[3], ref[3];
+    const int ne = cubic_roots_on_segment(f, length, e), nr = intersect_reference(f, length, ref);
+    ASSERT_EQ(ne, nr) << "trial " << trial;
+    for (int i = 0; i < ne; ++i) EXPECT_LE(std::fabs(e[i] - ref[i]), 1e-9 * (1 + length)) << "trial " << trial;
+  }
+  EXPECT_GT(taken, 50000);
+  EXPECT_GT(with_critical, 5000) << "the case where the shortcut's bracket differs from the general path's";
+}
+
 TEST(Intersect, NeverMoreThanThreeRootsNorAHang) {
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> u(-1e3, 1e3);

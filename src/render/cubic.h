@@ -135,6 +135,26 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, 
 // A touching root is an interior extremum within rounding of zero whose neighbours lie on its own
 // side (otherwise the two crossings around it are found instead).
 inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
+  // The common case first: when the four Bernstein coefficients on the segment are each clearly
+  // non-zero (the margin of cubic_has_no_root) with exactly one change of sign, f has exactly one
+  // root inside, a simple crossing (the Bernstein form diminishes variation: roots <= sign changes,
+  // of the same parity), and no entry value near zero: one bracketed solve on the whole segment,
+  // without the critical points. Where f has none inside, that is the general path's own bracket.
+  {
+    const double l2 = length * length, l3 = l2 * length;
+    const double b0 = f.d, b1 = f.d + f.c * length * (1.0 / 3), b2 = b1 + (f.c * length + f.b * l2) * (1.0 / 3),
+                 b3 = f.d + f.c * length + f.b * l2 + f.a * l3;
+    const double margin = 1e-9 * (std::fabs(f.a) * l3 + std::fabs(f.b) * l2 + std::fabs(f.c) * length + std::fabs(f.d) +
+                                  std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c));
+    if (std::fabs(b0) > margin && std::fabs(b1) > margin && std::fabs(b2) > margin && std::fabs(b3) > margin &&
+        int((b0 < 0) != (b1 < 0)) + int((b1 < 0) != (b2 < 0)) + int((b2 < 0) != (b3 < 0)) == 1) {
+      const double v0 = f(0), v1 = f(length);
+      if ((v0 < 0 && v1 > 0) || (v0 > 0 && v1 < 0)) {
+        out[0] = bracketed_root(f, 0, length, v0, v1);
+        return out[0] < length ? 1 : 0;
+      }
+    }
+  }
   double split[4];
   int n = 0;
   split[n++] = 0;
