@@ -90,6 +90,22 @@ inline int quadratic_roots(double a, double b, double c, double out[2]) {
   return disc == 0 ? 1 : 2;
 }
 
+// f's Bernstein coefficients on [0, length], shared by the no-root proof and the one-root
+// shortcut of cubic_roots_on_segment, so both read the same bits.
+struct BernsteinOnSegment {
+  double b0, b1, b2, b3;
+  double margin;  // what "clearly of one sign" means for them
+};
+inline BernsteinOnSegment bernstein_on_segment(const Cubic& f, double length) {
+  const double l2 = length * length, l3 = l2 * length;
+  BernsteinOnSegment r;
+  r.b0 = f.d, r.b1 = f.d + f.c * length * (1.0 / 3), r.b2 = r.b1 + (f.c * length + f.b * l2) * (1.0 / 3),
+  r.b3 = f.d + f.c * length + f.b * l2 + f.a * l3;
+  r.margin = 1e-9 * (std::fabs(f.a) * l3 + std::fabs(f.b) * l2 + std::fabs(f.c) * length + std::fabs(f.d) +
+                     std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c));
+  return r;
+}
+
 // True when f has no root on [0, length], proved by the Bernstein form on that segment: f lies
 // in the convex hull of its four Bernstein coefficients, so when all of them are clearly of one
 // sign, f keeps that sign. "Clearly" is a margin far above the rounding of the coefficients
@@ -97,13 +113,10 @@ inline int quadratic_roots(double a, double b, double c, double out[2]) {
 // cubic_roots_on_segment, so no method can report a root this test rules out. Most rays that
 // enter an active cell miss its surface; this is what makes the miss cheap.
 inline bool cubic_has_no_root(const Cubic& f, double length) {
-  const double l2 = length * length, l3 = l2 * length;
-  const double b0 = f.d, b1 = f.d + f.c * length * (1.0 / 3), b2 = b1 + (f.c * length + f.b * l2) * (1.0 / 3),
-               b3 = f.d + f.c * length + f.b * l2 + f.a * l3;
-  const double margin = 1e-9 * (std::fabs(f.a) * l3 + std::fabs(f.b) * l2 + std::fabs(f.c) * length + std::fabs(f.d) +
-                                std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c));
-  if (b0 > margin) return b1 > margin && b2 > margin && b3 > margin;
-  if (b0 < -margin) return b1 < -margin && b2 < -margin && b3 < -margin;
+  const BernsteinOnSegment b = bernstein_on_segment(f, length);
+  const double margin = b.margin;
+  if (b.b0 > margin) return b.b1 > margin && b.b2 > margin && b.b3 > margin;
+  if (b.b0 < -margin) return b.b1 < -margin && b.b2 < -margin && b.b3 < -margin;
   return false;
 }
 
@@ -141,11 +154,7 @@ inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) 
   // of the same parity), and no entry value near zero: one bracketed solve on the whole segment,
   // without the critical points. Where f has none inside, that is the general path's own bracket.
   {
-    const double l2 = length * length, l3 = l2 * length;
-    const double b0 = f.d, b1 = f.d + f.c * length * (1.0 / 3), b2 = b1 + (f.c * length + f.b * l2) * (1.0 / 3),
-                 b3 = f.d + f.c * length + f.b * l2 + f.a * l3;
-    const double margin = 1e-9 * (std::fabs(f.a) * l3 + std::fabs(f.b) * l2 + std::fabs(f.c) * length + std::fabs(f.d) +
-                                  std::fabs(f.a) + std::fabs(f.b) + std::fabs(f.c));
+    const auto [b0, b1, b2, b3, margin] = bernstein_on_segment(f, length);
     if (std::fabs(b0) > margin && std::fabs(b1) > margin && std::fabs(b2) > margin && std::fabs(b3) > margin &&
         int((b0 < 0) != (b1 < 0)) + int((b1 < 0) != (b2 < 0)) + int((b2 < 0) != (b3 < 0)) == 1) {
       const double v0 = f(0), v1 = f(length);
