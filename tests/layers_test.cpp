@@ -85,6 +85,109 @@ TEST(MatryoshkaLayers, EveryCellOnceAndFrontToBackForAllDirections) {
   }
 }
 
+// Planes several blocks wide (blocks are 8 x 8 cells), sparse, with several surfaces per cell:
+// every (cell, surface) once, one visit per cell, front to back for every direction sign.
+TEST(MatryoshkaLayers, BlockMajorOrderIsFrontToBackAcrossBlocks) {
+  const Dims cells{27, 19, 22};
+  MatryoshkaLayers layers(cells);
+  std::mt19937 rng(11);
+  std::map<std::tuple<uint32_t, uint32_t, uint32_t>, uint32_t> expected;
+  for (uint32_t z = 0; z < cells[2]; ++z)
+    for (uint32_t y = 0; y < cells[1]; ++y)
+      for (uint32_t x = 0; x < cells[0]; ++x) {
+        if (rng() % 7) continue;
+        const uint32_t surfaces = 1 + rng() % 7;  // 1..3 of surfaces 0, 1, 2
+        for (uint32_t s = 0; s < 3; ++s)
+          if (surfaces >> s & 1) layers.insert(ActiveCell{x, y, z}, s);
+        expected[{x, y, z}] = surfaces;
+      }
+  layers.finish();
+  for (int sx = -1; sx <= 1; ++sx)
+    for (int sy = -1; sy <= 1; ++sy)
+      for (int sz = -1; sz <= 1; ++sz) {
+        if (!sx && !sy && !sz) continue;
+        const Vec3 d{sx * 0.3, sy * 0.8, sz * 0.5};
+        const auto order = order_of(layers, d);
+        ASSERT_EQ(order.size(), expected.size());
+        std::map<std::tuple<uint32_t, uint32_t, uint32_t>, uint32_t> seen;
+        for (const auto& v : order) seen[{v.x, v.y, v.z}] = v.surfaces;
+        EXPECT_EQ(seen, expected);
+        expect_front_to_back(order, d, "27x19x22 sparse, direction " + std::to_string(sx) + "," + std::to_string(sy) + "," + std::to_string(sz));
+      }
+}
+
+// The block filter: a block is offered with a box holding all its cells, before any of them is
+// delivered; a refused block's cells are left out and counted, the others come in the same order
+// as without the filter; far blocks come only after every near-plane cell.
+TEST(MatryoshkaLayers, RefusedBlocksLeaveOutExactlyTheirCells) {
+  const Dims cells{30, 26, 21};
+  MatryoshkaLayers layers(cells);
+  std::mt19937 rng(5);
+  std::vector<ActiveCell> all;
+  for (uint32_t z = 0; z < cells[2]; ++z)
+    for (uint32_t y = 0; y < cells[1]; ++y)
+      for (uint32_t x = 0; x < cells[0]; ++x)
+        if (rng() % 3 == 0) all.push_back({x, y, z});
+  layers.insert(all, 0);
+  layers.finish();
+  auto inside = [](const CellBox& b, const CellVisit& v) {
+    const uint32_t c[3] = {v.x, v.y, v.z};
+    for (int a = 0; a < 3; ++a)
+      if (c[a] < b.low[a] || c[a] > b.high[a]) return false;
+    return true;
+  };
+  for (const Vec3 d : {Vec3{0.6, 0.5, 0.7}, Vec3{-0.6, 0.5, 0.7}, Vec3{0.2, -0.9, -0.3}, Vec3{-1, 0, 0}}) {
+    const auto unfiltered = order_of(layers, d);
+    // Near planes of a cell's layer: the ones the direction enters through.
+    auto is_near = [&](const CellVisit& v) {
+      const ActiveCell c{v.x, v.y, v.z};
+      const int plane = MatryoshkaLayers::plane_of(c, cells, MatryoshkaLayers::layer_of(c, cells));
+      const double component = d[plane / 2];
+      return (plane % 2 == 0) == (component >= 0);
+    };
+    std::vector<CellVisit> delivered;
+    size_t delivered_before_far = SIZE_MAX;
+    std::vector<CellBox> refused;
+    uint64_t calls = 0, refused_far = 0;
+    bool far_started = false;
+    const uint64_t skipped = layers.traverse(
+        d, [&](std::span<const CellVisit> b) { delivered.insert(delivered.end(), b.begin(), b.end()); }, {},
+        [&](const CellBox& box, bool far) {
+          if (far && !far_started) {
+            far_started = true;
+            delivered_before_far = delivered.size();
+          }
+          EXPECT_EQ(far, far_started) << "near blocks after far ones";
+          // Refuse every third block.
+          if (++calls % 3) return true;
+          refused.push_back(box);
+          refused_far += far;
+          return false;
+        });
+    size_t near_delivered = 0;
+    for (const auto& v : delivered) near_delivered += is_near(v);
+    EXPECT_EQ(delivered_before_far, near_delivered) << "the first far block came before every near cell was delivered";
+    EXPECT_GT(refused.size(), 10u);
+    EXPECT_GT(refused_far, 0u);
+    EXPECT_EQ(skipped, unfiltered.size() - delivered.size());
+    // The delivered cells are the unfiltered order with the refused ones taken out, in order.
+    std::vector<CellVisit> expected;
+    size_t k = 0;
+    for (const auto& v : unfiltered) {
+      if (k < delivered.size() && v.x == delivered[k].x && v.y == delivered[k].y && v.z == delivered[k].z) {
+        expected.push_back(v);
+        ++k;
+        continue;
+      }
+      // Left out: it must lie in a refused box.
+      bool covered = false;
+      for (const CellBox& b : refused) covered = covered || inside(b, v);
+      EXPECT_TRUE(covered) << "(" << v.x << "," << v.y << "," << v.z << ") left out but in no refused block";
+    }
+    EXPECT_EQ(k, delivered.size()) << "the delivered cells are not the unfiltered order minus some";
+  }
+}
+
 TEST(MatryoshkaLayers, SeveralSurfacesShareOneVisitPerCell) {
   MatryoshkaLayers layers({4, 4, 4});
   const ActiveCell a{1, 2, 3}, b{0, 0, 0};

@@ -294,6 +294,39 @@ TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
   EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
 }
 
+// Block-level occlusion leaves out the blocks of a closed surface's back half: the same bytes as
+// without any culling, for an opaque and a translucent-over-opaque scene, at several views.
+TEST(Render, BlockCullingLeavesOutHiddenBlocksAndChangesNoPixel) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "s", Field::sphere, {96, 96, 96});
+  for (const std::vector<std::string>& surfaces : std::vector<std::vector<std::string>>{{"128"}, {"100:1,0.5,0.3,0.4", "160"}}) {
+    Scene scene;
+    scene.volume_path = volume;
+    for (const std::string& s : surfaces) scene.surfaces.push_back(parse_surface(s));
+    Scene without = scene;
+    without.layer_culling = false;
+    RenderSession culled(scene), full(without);
+    uint64_t skipped = 0;
+    for (double azimuth : {30.0, 135.0, 250.0}) {
+      CameraSpec camera;
+      camera.azimuth = azimuth;
+      camera.elevation = azimuth > 200 ? -40 : 25;
+      camera.width = camera.height = 160;
+      const FrameResult a = culled.render(camera), b = full.render(camera);
+      EXPECT_EQ(a.image.rgba, b.image.rgba) << azimuth;
+      EXPECT_EQ(a.image.depth, b.image.depth) << azimuth;
+      EXPECT_EQ(b.stats.block_entries_skipped, 0u);
+      if (a.stats.block_entries_skipped > 0) {
+        EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled + a.stats.cells_no_pixel,
+                  b.stats.cells_visited + b.stats.cells_culled + b.stats.cells_no_pixel)
+            << azimuth << ": the left-out cells are neither drawn nor culled";
+      }
+      skipped += a.stats.block_entries_skipped;
+    }
+    EXPECT_GT(skipped, 0u) << "a sphere's back half should be left out block by block";
+  }
+}
+
 TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
   ScratchDirectory dir;
   const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});

@@ -144,6 +144,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
                           {"layer_seconds", session.layer_seconds()}, {"layer_bytes", session.layer_bytes()},
                           {"layer_bytes_per_active_cell", session.active_cells()[0] ? double(session.layer_bytes()) / double(session.active_cells()[0]) : 0.0},
                           {"cells_visited", m.stats.cells_visited}, {"cells_culled", m.stats.cells_culled},
+                          {"block_entries_skipped", m.stats.block_entries_skipped},
                           {"pixels_intersected", m.stats.pixels_intersected}, {"hits", m.stats.hits}};
     std::string baseline = "-", ratio = "-";
     if (o.baseline) {

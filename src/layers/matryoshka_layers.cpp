@@ -1,7 +1,12 @@
-// Layer insertion and traversal. A plane's key packs (outer, inner, surface) so an integer sort
-// gives lexicographic in-plane order; the traversal walks runs of equal `outer` forwards or
-// backwards and each run forwards or backwards, which serves all four direction-sign cases
-// without re-sorting.
+// Layer insertion and traversal. A plane's key packs its cell's in-plane position in blocks of
+// kBlock x kBlock cells: (outer block, inner block, outer offset, inner offset, surface), so an
+// integer sort gives block-major order, row by row within a block. The traversal walks runs of
+// equal prefix forwards or backwards at each of the four levels, which serves all four
+// direction-sign cases without re-sorting, and can leave a whole block out before decoding it.
+//
+// Block-major order is as front to back as row-major order: if cell B lies on or beyond cell A
+// along both in-plane axes (the only way A can occlude B within a plane), B's block does too, so
+// B comes later whether it shares A's block or not.
 #include "layers/matryoshka_layers.h"
 
 #include <tbb/parallel_for.h>
@@ -14,12 +19,49 @@ namespace matryoshka {
 
 namespace {
 constexpr int kSurfaceBits = 5;  // 32 surfaces
-constexpr int kInnerBits = 27;
-constexpr uint64_t kInnerMask = (1ull << kInnerBits) - 1;
+constexpr int kBlockBits = 3;    // blocks of 8 x 8 cells of a plane
+constexpr int kHighBits = 27 - kBlockBits;
+constexpr uint64_t kBlockMask = (1ull << kBlockBits) - 1;
+constexpr uint64_t kHighMask = (1ull << kHighBits) - 1;
+// Shifts of each field in a key, and of the prefixes the traversal groups by.
+constexpr int kInnerLowShift = kSurfaceBits;
+constexpr int kOuterLowShift = kInnerLowShift + kBlockBits;
+constexpr int kInnerHighShift = kOuterLowShift + kBlockBits;
+constexpr int kOuterHighShift = kInnerHighShift + kHighBits;
 
 // The in-plane axes of each plane orientation: (outer, inner).
 constexpr int kOuterAxis[3] = {2, 2, 1};  // X planes: z then y; Y planes: z then x; Z planes: y then x
 constexpr int kInnerAxis[3] = {1, 0, 0};
+
+inline uint32_t outer_of_key(uint64_t k) {
+  return uint32_t(((k >> kOuterHighShift) << kBlockBits) | ((k >> kOuterLowShift) & kBlockMask));
+}
+inline uint32_t inner_of_key(uint64_t k) {
+  return uint32_t((((k >> kInnerHighShift) & kHighMask) << kBlockBits) | ((k >> kInnerLowShift) & kBlockMask));
+}
+
+// Calls f(begin, end) for each run of keys with equal key >> shift in [begin, end), the runs in
+// key order or in reverse.
+template <typename F>
+inline void for_each_run(const uint64_t* keys, size_t begin, size_t end, int shift, bool forward, F&& f) {
+  if (forward) {
+    for (size_t i = begin; i < end;) {
+      const uint64_t prefix = keys[i] >> shift;
+      size_t j = i + 1;
+      while (j < end && (keys[j] >> shift) == prefix) ++j;
+      f(i, j);
+      i = j;
+    }
+  } else {
+    for (size_t j = end; j > begin;) {
+      const uint64_t prefix = keys[j - 1] >> shift;
+      size_t i = j - 1;
+      while (i > begin && (keys[i - 1] >> shift) == prefix) --i;
+      f(i, j);
+      j = i;
+    }
+  }
+}
 }  // namespace
 
 MatryoshkaLayers::MatryoshkaLayers(const Dims& cells) : cells_(cells) {
@@ -48,7 +90,9 @@ int MatryoshkaLayers::plane_of(const ActiveCell& c, const Dims& n, uint64_t l) {
 uint64_t MatryoshkaLayers::key(const ActiveCell& c, int plane, uint32_t surface) const {
   const uint32_t v[3] = {c.x, c.y, c.z};
   const int orientation = plane / 2;
-  return ((uint64_t(v[kOuterAxis[orientation]]) << kInnerBits | v[kInnerAxis[orientation]]) << kSurfaceBits) | surface;
+  const uint64_t outer = v[kOuterAxis[orientation]], inner = v[kInnerAxis[orientation]];
+  return (outer >> kBlockBits) << kOuterHighShift | (inner >> kBlockBits) << kInnerHighShift |
+         (outer & kBlockMask) << kOuterLowShift | (inner & kBlockMask) << kInnerLowShift | surface;
 }
 
 void MatryoshkaLayers::insert(const ActiveCell& c, uint32_t surface) {
@@ -83,15 +127,16 @@ void MatryoshkaLayers::finish() {
     CellBox& b = plane_boxes[i];
     const uint32_t fixed = (plane & 1) ? uint32_t(cells_[orientation] - 1 - l) : uint32_t(l);
     b.low[orientation] = b.high[orientation] = fixed;
-    b.low[outer_axis] = uint32_t(keys.front() >> (kSurfaceBits + kInnerBits));
-    b.high[outer_axis] = uint32_t(keys.back() >> (kSurfaceBits + kInnerBits));
-    uint32_t lo = UINT32_MAX, hi = 0;
+    uint32_t outer_lo = UINT32_MAX, outer_hi = 0, inner_lo = UINT32_MAX, inner_hi = 0;
     for (uint64_t k : keys) {
-      const uint32_t inner = uint32_t((k >> kSurfaceBits) & kInnerMask);
-      lo = std::min(lo, inner), hi = std::max(hi, inner);
+      const uint32_t outer = outer_of_key(k), inner = inner_of_key(k);
+      outer_lo = std::min(outer_lo, outer), outer_hi = std::max(outer_hi, outer);
+      inner_lo = std::min(inner_lo, inner), inner_hi = std::max(inner_hi, inner);
     }
-    b.low[inner_axis] = lo;
-    b.high[inner_axis] = hi;
+    b.low[outer_axis] = outer_lo;
+    b.high[outer_axis] = outer_hi;
+    b.low[inner_axis] = inner_lo;
+    b.high[inner_axis] = inner_hi;
   });
   inner_boxes_.assign(layers_ + 1, CellBox{});
   inner_entries_.assign(layers_ + 1, 0);
@@ -117,69 +162,81 @@ uint64_t MatryoshkaLayers::bytes() const {
   return n;
 }
 
-void MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, std::vector<CellVisit>& out) const {
-  const auto& keys = planes_[l * 6 + plane];
-  if (keys.empty()) return;
+uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, std::vector<CellVisit>& out,
+                                       const BlockFilter& keep_block, bool far) const {
+  const auto& list = planes_[l * 6 + plane];
+  if (list.empty()) return 0;
+  const uint64_t* keys = list.data();
   const int orientation = plane / 2;
   const int outer_axis = kOuterAxis[orientation], inner_axis = kInnerAxis[orientation];
   const bool outer_forward = d[outer_axis] >= 0, inner_forward = d[inner_axis] >= 0;
+  // With both in-plane directions of one sign the visit order is the key order or its reverse at
+  // every level, so blocks are runs of one prefix and a block's keys are walked straight through.
+  const bool same_sign = outer_forward == inner_forward;
   const uint32_t fixed = (plane & 1) ? uint32_t(cells_[orientation] - 1 - l) : uint32_t(l);
-  auto emit_range = [&](size_t begin, size_t end) {
-    // [begin, end): one run of equal outer coordinate; within it, positions in inner order.
-    auto visit_position = [&](size_t first, size_t last) {  // same position, several surfaces
-      CellVisit v;
-      const uint64_t position = keys[first] >> kSurfaceBits;
-      uint32_t c[3];
-      c[orientation] = fixed;
-      c[outer_axis] = uint32_t(position >> kInnerBits);
-      c[inner_axis] = uint32_t(position & kInnerMask);
-      v.x = c[0];
-      v.y = c[1];
-      v.z = c[2];
-      v.surfaces = 0;
-      for (size_t k = first; k < last; ++k) v.surfaces |= 1u << (keys[k] & ((1u << kSurfaceBits) - 1));
-      out.push_back(v);
-    };
-    if (inner_forward) {
-      for (size_t i = begin; i < end;) {
-        size_t j = i + 1;
-        while (j < end && (keys[j] >> kSurfaceBits) == (keys[i] >> kSurfaceBits)) ++j;
-        visit_position(i, j);
-        i = j;
+  uint64_t skipped = 0;
+  // Appends the cells of keys [begin, end) walked forwards or backwards; keys of one position
+  // (several surfaces) are neighbours and make one visit. `out` grows once per plane.
+  const size_t base = out.size();
+  out.resize(base + list.size());
+  CellVisit* v = out.data() + base;
+  size_t n = 0;
+  auto emit = [&](size_t begin, size_t end, bool forward) {
+    uint32_t c[3];
+    c[orientation] = fixed;
+    uint64_t last_position = ~0ull;
+    for (size_t m = 0; m < end - begin; ++m) {
+      const uint64_t k = keys[forward ? begin + m : end - 1 - m];
+      const uint32_t surface = 1u << (k & ((1u << kSurfaceBits) - 1));
+      if ((k >> kSurfaceBits) == last_position) {
+        v[n - 1].surfaces |= surface;
+        continue;
       }
-    } else {
-      for (size_t j = end; j > begin;) {
-        size_t i = j - 1;
-        while (i > begin && (keys[i - 1] >> kSurfaceBits) == (keys[j - 1] >> kSurfaceBits)) --i;
-        visit_position(i, j);
-        j = i;
-      }
+      last_position = k >> kSurfaceBits;
+      c[outer_axis] = outer_of_key(k);
+      c[inner_axis] = inner_of_key(k);
+      v[n++] = {c[0], c[1], c[2], surface};
     }
   };
-  auto outer_of = [&](size_t i) { return keys[i] >> (kSurfaceBits + kInnerBits); };
-  if (outer_forward) {
-    for (size_t i = 0; i < keys.size();) {
-      size_t j = i + 1;
-      while (j < keys.size() && outer_of(j) == outer_of(i)) ++j;
-      emit_range(i, j);
-      i = j;
+  auto visit_block = [&](size_t begin, size_t end) {
+    if (keep_block) {
+      // The block's box: its rows are sorted, so the outer range is the first and last key's;
+      // along the inner axis the block's full width (a looser box only tests more pixels).
+      CellBox box;
+      box.low[orientation] = box.high[orientation] = fixed;
+      box.low[outer_axis] = outer_of_key(keys[begin]);
+      box.high[outer_axis] = outer_of_key(keys[end - 1]);
+      box.low[inner_axis] = inner_of_key(keys[begin]) & ~uint32_t(kBlockMask);
+      box.high[inner_axis] = std::min<uint64_t>(box.low[inner_axis] + kBlockMask, cells_[inner_axis] - 1);
+      if (!keep_block(box, far)) {
+        skipped += end - begin;
+        return;
+      }
     }
+    if (same_sign) {
+      emit(begin, end, outer_forward);
+      return;
+    }
+    for_each_run(keys, begin, end, kOuterLowShift, outer_forward,
+                 [&](size_t row_begin, size_t row_end) { emit(row_begin, row_end, inner_forward); });
+  };
+  if (same_sign) {
+    for_each_run(keys, 0, list.size(), kInnerHighShift, outer_forward, visit_block);
   } else {
-    for (size_t j = keys.size(); j > 0;) {
-      size_t i = j - 1;
-      while (i > 0 && outer_of(i - 1) == outer_of(j - 1)) --i;
-      emit_range(i, j);
-      j = i;
-    }
+    for_each_run(keys, 0, list.size(), kOuterHighShift, outer_forward, [&](size_t row_begin, size_t row_end) {
+      for_each_run(keys, row_begin, row_end, kInnerHighShift, inner_forward, visit_block);
+    });
   }
+  out.resize(base + n);
+  return skipped;
 }
 
 uint64_t MatryoshkaLayers::entries_from(uint64_t first) const {
   return inner_entries_[std::min(first, layers_)];
 }
 
-void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
-                                const std::function<bool(uint64_t layer)>& enter) const {
+uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
+                                    const std::function<bool(uint64_t layer)>& enter, const BlockFilter& keep_block) const {
   if (!finished_) throw Error("internal: layers traversed before finish()");
   const int near_x = d.x >= 0 ? kPlaneXLow : kPlaneXHigh, far_x = near_x ^ 1;
   const int near_y = d.y >= 0 ? kPlaneYLow : kPlaneYHigh, far_y = near_y ^ 1;
@@ -189,7 +246,7 @@ void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const
     if (!batch.empty()) visit(std::span<const CellVisit>(batch.data(), batch.size()));
     batch.clear();
   };
-  uint64_t inner_end = layers_;
+  uint64_t inner_end = layers_, skipped = 0;
   for (uint64_t l = 0; l < layers_; ++l) {
     if (enter) {
       flush();
@@ -198,18 +255,21 @@ void MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const
         break;
       }
     }
-    visit_plane(l, near_x, d, batch);
-    visit_plane(l, near_y, d, batch);
-    visit_plane(l, near_z, d, batch);
+    skipped += visit_plane(l, near_x, d, batch, keep_block, false);
+    skipped += visit_plane(l, near_y, d, batch, keep_block, false);
+    skipped += visit_plane(l, near_z, d, batch, keep_block, false);
     if (batch.size() > 8192) flush();
   }
+  // Everything before the far planes is delivered before the first far block is tested.
+  flush();
   for (uint64_t l = inner_end; l-- > 0;) {
-    visit_plane(l, far_z, d, batch);
-    visit_plane(l, far_y, d, batch);
-    visit_plane(l, far_x, d, batch);
+    skipped += visit_plane(l, far_z, d, batch, keep_block, true);
+    skipped += visit_plane(l, far_y, d, batch, keep_block, true);
+    skipped += visit_plane(l, far_x, d, batch, keep_block, true);
     if (batch.size() > 8192) flush();
   }
   flush();
+  return skipped;
 }
 
 }  // namespace matryoshka

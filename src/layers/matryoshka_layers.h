@@ -61,8 +61,15 @@ class MatryoshkaLayers {
   // the near planes of each layer l, after every earlier visit has been delivered; returning false
   // skips layer l and everything inside it (their near and far planes), because all of it lies in
   // layer l's box.
-  void traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
-                    const std::function<bool(uint64_t layer)>& enter = {}) const;
+  //
+  // Block-level occlusion: the cells of a plane come in blocks of up to 8 x 8 cells (block-major
+  // order, as front to back as the row-major one). When `keep_block` is given it is called with
+  // each block's cell box before the block is decoded (`far`: the block is in a far plane, and
+  // every near plane has been delivered); returning false leaves the block's cells out.
+  // Returns the (cell, surface) entries left out that way.
+  using BlockFilter = std::function<bool(const CellBox& box, bool far)>;
+  uint64_t traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
+                    const std::function<bool(uint64_t layer)>& enter = {}, const BlockFilter& keep_block = {}) const;
   // (cell, surface) entries of layers [first, layer_count()) (after finish()): what skipping from
   // `first` leaves out.
   uint64_t entries_from(uint64_t first) const;
@@ -73,7 +80,8 @@ class MatryoshkaLayers {
 
  private:
   uint64_t key(const ActiveCell& c, int plane, uint32_t surface) const;
-  void visit_plane(uint64_t layer, int plane, Vec3 direction, std::vector<CellVisit>& out) const;
+  uint64_t visit_plane(uint64_t layer, int plane, Vec3 direction, std::vector<CellVisit>& out,
+                       const BlockFilter& keep_block, bool far) const;
 
   Dims cells_;
   uint64_t layers_ = 0;

@@ -28,10 +28,14 @@ struct FrameStats {
   uint64_t hits = 0;                 // isosurface crossings composited
   uint64_t layers_skipped = 0;       // inner layers left out whole: their box was already opaque
   uint64_t entries_skipped = 0;      // (cell, surface) entries in those layers, never projected
+  uint64_t blocks_skipped = 0;       // blocks of a plane left out: their box was already opaque
+  uint64_t block_entries_skipped = 0;  // (cell, surface) entries in those blocks, never projected
   bool prefetched = false;           // the frame requested its bricks ahead (madvise WILLNEED)
   void add(const FrameStats& o) {
     layers_skipped += o.layers_skipped;
     entries_skipped += o.entries_skipped;
+    blocks_skipped += o.blocks_skipped;
+    block_entries_skipped += o.block_entries_skipped;
     cells_visited += o.cells_visited;
     cells_culled += o.cells_culled;
     cells_no_pixel += o.cells_no_pixel;

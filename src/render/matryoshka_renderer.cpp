@@ -343,17 +343,28 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // cells from layer l inwards; a stale buffer (cells still pending) only makes the test more
   // conservative, never wrong. True when every pixel centre under the rectangle is opaque.
   auto box_is_covered = [&](const CellBox& box) {
-    double a_min = 1e300, a_max = -1e300, b_min = 1e300, b_max = -1e300;
-    for (int k = 0; k < 8; ++k) {
-      const Vec3 corner{double((k & 1) ? box.high[0] + 1 : box.low[0]), double((k & 2) ? box.high[1] + 1 : box.low[1]),
-                        double((k & 4) ? box.high[2] + 1 : box.low[2])};
-      const double a = camera.screen_a(corner), b = camera.screen_b(corner);
-      a_min = std::min(a_min, a), a_max = std::max(a_max, a), b_min = std::min(b_min, b), b_max = std::max(b_max, b);
+    // The box's screen rectangle from the same linear forms binning projects cells with, widened
+    // by a millionth of a pixel so that rounding can never leave out a pixel centre a cell of the
+    // box is binned to.
+    double a_min = a0, a_max = a0, b_min = b0, b_max = b0;
+    for (int k = 0; k < 3; ++k) {
+      const double lo = box.low[k], hi = double(box.high[k]) + 1;
+      const double al = sx[k] * lo, ah = sx[k] * hi, bl = sy[k] * lo, bh = sy[k] * hi;
+      a_min += std::min(al, ah), a_max += std::max(al, ah);
+      b_min += std::min(bl, bh), b_max += std::max(bl, bh);
     }
-    const double i_lo = std::max(0.0, std::ceil(a_min - 0.5 - eps)), i_hi = std::min(double(camera.width) - 1, std::floor(a_max - 0.5 + eps));
-    const double j_lo = std::max(0.0, std::ceil(b_min - 0.5 - eps)), j_hi = std::min(double(camera.height) - 1, std::floor(b_max - 0.5 + eps));
+    const double widen = 1e-6;
+    const double i_lo = std::max(0.0, std::ceil(a_min - 0.5 - widen)), i_hi = std::min(double(camera.width) - 1, std::floor(a_max - 0.5 + widen));
+    const double j_lo = std::max(0.0, std::ceil(b_min - 0.5 - widen)), j_hi = std::min(double(camera.height) - 1, std::floor(b_max - 0.5 + widen));
     if (i_lo > i_hi || j_lo > j_hi) return true;  // covers no pixel centre: nothing inside can show
     const int32_t i0 = int32_t(i_lo), i1 = int32_t(i_hi), j0 = int32_t(j_lo), j1 = int32_t(j_hi);
+    {
+      // Most rectangles that are not covered show it at their centre: one bit decides them.
+      const uint32_t ci = uint32_t(i0 + i1) / 2, cj = uint32_t(j0 + j1) / 2;
+      const uint64_t t = uint64_t(cj / kTile) * tiles_x + ci / kTile;
+      const uint32_t row = std::atomic_ref<uint32_t>(opaque_rows[t * kTile + cj % kTile]).load(std::memory_order_relaxed);
+      if (!((row >> (ci % kTile)) & 1)) return false;
+    }
     for (uint32_t ty = uint32_t(j0) / kTile; ty <= uint32_t(j1) / kTile; ++ty)
       for (uint32_t tx = uint32_t(i0) / kTile; tx <= uint32_t(i1) / kTile; ++tx) {
         const uint64_t t = uint64_t(ty) * tiles_x + tx;
@@ -382,14 +393,32 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     total.entries_skipped = inside;
     return false;
   };
-  layers.traverse(
+  // Block-level occlusion: a block of a plane whose box covers only opaque pixel centres cannot
+  // show (every cell's pixels lie in it). Near blocks are tested against the buffer as it is;
+  // before the first far block everything pending is drawn, since the far planes lie behind all
+  // of it and are where most of a closed surface hides.
+  bool far_seen = false;
+  uint64_t blocks_skipped = 0;
+  auto keep_block = [&](const CellBox& box, bool far) -> bool {
+    if (!scene.layer_culling) return true;
+    if (far && !far_seen) {
+      far_seen = true;
+      draw_pending();
+    }
+    if (!box_is_covered(box)) return true;
+    ++blocks_skipped;
+    return false;
+  };
+  const uint64_t block_entries_skipped = layers.traverse(
       camera.dir,
       [&](std::span<const CellVisit> batch) {
         order.insert(order.end(), batch.begin(), batch.end());
         if (order.size() >= chunk_limit) chunk_full();
       },
-      enter_layer);
+      enter_layer, keep_block);
   draw_pending();
+  total.blocks_skipped = blocks_skipped;
+  total.block_entries_skipped = block_entries_skipped;
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;
   stats.prefetched = prefetch;
