@@ -151,8 +151,10 @@ class CellShader {
 
   // The same for a ray already clipped to the cell: it enters at t0, at `entry` in cell-local
   // coordinates, and runs `length` inside (pixel_batch.h computes these for many pixels at once).
+  // `unproved`: the caller has already failed the no-root proof for every surface in `surfaces`
+  // with this arithmetic (a pixel batch's candidates), so it is not tried again.
   void shade_segment(uint32_t surfaces, double t0, Vec3 entry, double length, float* rgba, double* depth,
-                     FrameStats& stats) {
+                     FrameStats& stats, bool unproved = false) {
     struct Hit {
       double s;
       int surface;
@@ -167,7 +169,7 @@ class CellShader {
       if (scene_.method == IntersectionMethod::exact) {
         // The other methods are kept as published (their float rounding included), so only the
         // exact one takes the proof of no root first.
-        if (cubic_has_no_root(f, length)) continue;
+        if (!unproved && cubic_has_no_root(f, length)) continue;
         r = intersect_exact(f, length, roots);
       } else {
         r = intersect(scene_.method, f, length, march_step_, roots);
@@ -237,6 +239,20 @@ class CellShader {
     // Integer voxels are differenced as integers (exact, as the doubles' difference is) and only
     // the 24 differences are converted: a quarter of the conversions, and the loads vectorise.
     using Value = std::conditional_t<std::is_integral_v<T>, int32_t, double>;
+    const int64_t c[3] = {int64_t(cell_[0]), int64_t(cell_[1]), int64_t(cell_[2])};
+    const int64_t n[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
+    const bool interior = c[0] >= 1 && c[1] >= 1 && c[2] >= 1 && c[0] + 2 < n[0] && c[1] + 2 < n[1] && c[2] + 2 < n[2];
+    // No corner on a face (nearly every cell): plain central differences of the 4x4x4 block
+    // around the cell, block(i, j, k) the voxel at (x0 + i, y0 + j, z0 + k).
+    auto central = [&](auto&& block) {
+      for (int k = 0; k < 8; ++k) {
+        const int bx = (k & 1) + 1, by = ((k >> 1) & 1) + 1, bz = (k >> 2) + 1;
+        corner_gradient_[k] = {double(Value(block(bx + 1, by, bz)) - Value(block(bx - 1, by, bz))) / 2.0,
+                               double(Value(block(bx, by + 1, bz)) - Value(block(bx, by - 1, bz))) / 2.0,
+                               double(Value(block(bx, by, bz + 1)) - Value(block(bx, by, bz - 1))) / 2.0};
+      }
+      gradients_ready_ = true;
+    };
     Value block[4][4][4];
     const int64_t x0 = int64_t(cell_[0]) - 1, y0 = int64_t(cell_[1]) - 1, z0 = int64_t(cell_[2]) - 1;
     const BrickView& b = accessor_.brick_of_cell(cell_[0], cell_[1], cell_[2]);
@@ -245,6 +261,14 @@ class CellShader {
         lz + 3 < int64_t(b.extent[2])) {
       const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
       const T* p = reinterpret_cast<const T*>(b.data) + uint64_t(lz) * slice + uint64_t(ly) * row + uint64_t(lx);
+      if (interior) {
+        // Straight from the brick: the 24 differences read 48 voxels, no copy of the block.
+        const T* rows[4][4];
+        for (int k = 0; k < 4; ++k)
+          for (int j = 0; j < 4; ++j) rows[k][j] = p + uint64_t(k) * slice + uint64_t(j) * row;
+        central([&](int i, int j, int k) { return rows[k][j][i]; });
+        return;
+      }
       for (int k = 0; k < 4; ++k)
         for (int j = 0; j < 4; ++j) {
           T v[4];  // one load per row (the compiler widens the 4 values together)
@@ -282,21 +306,11 @@ class CellShader {
           }
         }
     }
-    // At a face the outer neighbour is clamped onto the face voxel: difference over one step.
-    const int64_t c[3] = {int64_t(cell_[0]), int64_t(cell_[1]), int64_t(cell_[2])};
-    const int64_t n[3] = {int64_t(dims_[0]), int64_t(dims_[1]), int64_t(dims_[2])};
-    if (c[0] >= 1 && c[1] >= 1 && c[2] >= 1 && c[0] + 2 < n[0] && c[1] + 2 < n[1] && c[2] + 2 < n[2]) {
-      // No corner on a face (nearly every cell): plain central differences, the general case's
-      // arithmetic with span 2.
-      for (int k = 0; k < 8; ++k) {
-        const int bx = (k & 1) + 1, by = ((k >> 1) & 1) + 1, bz = (k >> 2) + 1;
-        corner_gradient_[k] = {double(block[bz][by][bx + 1] - block[bz][by][bx - 1]) / 2.0,
-                               double(block[bz][by + 1][bx] - block[bz][by - 1][bx]) / 2.0,
-                               double(block[bz + 1][by][bx] - block[bz - 1][by][bx]) / 2.0};
-      }
-      gradients_ready_ = true;
+    if (interior) {  // the general case's arithmetic with span 2
+      central([&](int i, int j, int k) { return block[k][j][i]; });
       return;
     }
+    // At a face the outer neighbour is clamped onto the face voxel: difference over one step.
     for (int k = 0; k < 8; ++k) {
       const int dx = k & 1, dy = (k >> 1) & 1, dz = k >> 2;
       const int d[3] = {dx, dy, dz};

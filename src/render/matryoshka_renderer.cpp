@@ -148,8 +148,14 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         const std::array<int32_t, 4> box{int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
                                          int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
         bounds[v] = box;
-        for (uint32_t ty = uint32_t(box[2]) / kTile; ty <= uint32_t(box[3]) / kTile; ++ty)
-          for (uint32_t tx = uint32_t(box[0]) / kTile; tx <= uint32_t(box[1]) / kTile; ++tx) ++counts[uint64_t(ty) * tiles_x + tx];
+        const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
+        const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
+        if (tx0 == tx1 && ty0 == ty1) {  // most cells: a few pixels, one tile
+          ++counts[uint64_t(ty0) * tiles_x + tx0];
+          continue;
+        }
+        for (uint32_t ty = ty0; ty <= ty1; ++ty)
+          for (uint32_t tx = tx0; tx <= tx1; ++tx) ++counts[uint64_t(ty) * tiles_x + tx];
       }
       local_stats.local().cells_no_pixel += no_pixel;
     });
@@ -177,9 +183,14 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         const std::array<int32_t, 4>& box = bounds[v];
         if (box[0] > box[1]) continue;
         const ProjectedCell p{chunk[v], box[0], box[1], box[2], box[3]};
-        for (uint32_t ty = uint32_t(box[2]) / kTile; ty <= uint32_t(box[3]) / kTile; ++ty)
-          for (uint32_t tx = uint32_t(box[0]) / kTile; tx <= uint32_t(box[1]) / kTile; ++tx)
-            binned[next[uint64_t(ty) * tiles_x + tx]++] = p;
+        const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
+        const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
+        if (tx0 == tx1 && ty0 == ty1) {
+          binned[next[uint64_t(ty0) * tiles_x + tx0]++] = p;
+          continue;
+        }
+        for (uint32_t ty = ty0; ty <= ty1; ++ty)
+          for (uint32_t tx = tx0; tx <= tx1; ++tx) binned[next[uint64_t(ty) * tiles_x + tx]++] = p;
       }
     });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
@@ -227,7 +238,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             }
             double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
             shader.shade_segment(uint32_t(batch.candidates[k]), batch.t0[k], {batch.ex[k], batch.ey[k], batch.ez[k]},
-                                 batch.length[k], rgba, depth, st);
+                                 batch.length[k], rgba, depth, st, /*unproved=*/true);
             if (rgba[3] >= scene.opaque_threshold) {
               std::atomic_ref<uint32_t>(rows[j - r.y0]).store(rows[j - r.y0] | 1u << (i - r.x0), std::memory_order_relaxed);
               ++opaque;
