@@ -10,11 +10,14 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <random>
+#include <algorithm>
 #include <string>
 #include <vector>
 
 #include "core/error.h"
 #include "test_support.h"
+#include "volume/brick_accessor.h"
 #include "volume/volume.h"
 #include "volume/volume_writer.h"
 
@@ -517,6 +520,46 @@ TEST(VolumeReader, RawBricksAreServedInPlaceFromThePageAlignedMapping) {
     EXPECT_FALSE(b.keep_alive);
   }
   EXPECT_EQ(v.bricks_touched(), 4u);
+}
+
+// The accessor's cell-to-brick shortcut (the last brick's cell range) against a direct read of
+// every corner, for cells visited in an order that jumps between bricks in both directions and
+// into the last, clamped brick of each axis, through a table small enough to evict.
+TEST(BrickAccessor, EveryCellsCornersComeFromItsBrickInAnyOrder) {
+  ScratchDirectory dir;
+  VolumeDescription d;
+  d.dims = {21, 18, 13};  // partial last bricks on every axis
+  d.type = VoxelType::u16;
+  d.brick_edge = 4;
+  std::vector<uint16_t> voxels(21 * 18 * 13);
+  for (size_t i = 0; i < voxels.size(); ++i) voxels[i] = uint16_t(i * 40503u);
+  const std::string path = dir.path("a.vol");
+  write_volume(path, d, voxels.data());
+  const Volume v(path);
+  BrickAccessor accessor(v);
+  std::mt19937 rng(9);
+  uint64_t c[3] = {0, 0, 0};
+  const uint64_t cells[3] = {20, 17, 12};
+  for (int n = 0; n < 20000; ++n) {
+    // Mostly neighbours of the previous cell (the shortcut), sometimes a jump anywhere.
+    for (int a = 0; a < 3; ++a) {
+      const int64_t step = rng() % 8 == 0 ? int64_t(rng() % cells[a]) - int64_t(c[a]) : int64_t(rng() % 3) - 1;
+      c[a] = uint64_t(std::clamp<int64_t>(int64_t(c[a]) + step, 0, int64_t(cells[a]) - 1));
+    }
+    const BrickView& b = accessor.brick_of_cell(c[0], c[1], c[2]);
+    for (int k = 0; k < 8; ++k) {
+      const uint64_t x = c[0] + (k & 1), y = c[1] + ((k >> 1) & 1), z = c[2] + (k >> 2);
+      ASSERT_GE(x, b.origin[0]);
+      ASSERT_GE(y, b.origin[1]);
+      ASSERT_GE(z, b.origin[2]);
+      ASSERT_LT(x - b.origin[0], b.extent[0]);
+      ASSERT_LT(y - b.origin[1], b.extent[1]);
+      ASSERT_LT(z - b.origin[2], b.extent[2]);
+      const uint16_t* data = reinterpret_cast<const uint16_t*>(b.data);
+      const uint64_t local = ((z - b.origin[2]) * b.extent[1] + (y - b.origin[1])) * b.extent[0] + (x - b.origin[0]);
+      ASSERT_EQ(data[local], voxels[(z * 18 + y) * 21 + x]) << "cell " << c[0] << "," << c[1] << "," << c[2] << " corner " << k;
+    }
+  }
 }
 
 TEST(VolumeReader, OutOfRangeVoxelIsAnErrorNamingTheFile) {

@@ -12,6 +12,10 @@
 #include <type_traits>
 #include <vector>
 
+#if defined(__SSE4_1__)
+#include <immintrin.h>
+#endif
+
 #include "render/camera.h"
 #include "render/cubic.h"
 #include "render/intersect.h"
@@ -111,11 +115,29 @@ class CellShader {
     const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
     const T* p = reinterpret_cast<const T*>(b.data) + (z - b.origin[2]) * slice + (y - b.origin[1]) * row + (x - b.origin[0]);
     double mn = std::numeric_limits<double>::infinity(), mx = -mn;
-    for (int r = 0; r < 4; ++r) {  // the corner pairs along x, one load each
-      T v[2];
-      std::memcpy(v, p + (r & 1) * row + (r >> 1) * slice, sizeof v);
-      out.corner[2 * r] = double(v[0]);
-      out.corner[2 * r + 1] = double(v[1]);
+#if defined(__SSE4_1__)
+    if constexpr (std::is_same_v<T, uint8_t>) {
+      // The four corner pairs (2 bytes each) into one register, widened and converted two at a
+      // time: the same doubles as the scalar loop, a fifth of its instructions.
+      uint16_t pair[4];
+      for (int r = 0; r < 4; ++r) std::memcpy(&pair[r], p + (r & 1) * row + (r >> 1) * slice, 2);
+      uint64_t packed;
+      std::memcpy(&packed, pair, 8);
+      const __m128i bytes = _mm_cvtsi64_si128(int64_t(packed));
+      const __m128i low = _mm_cvtepu8_epi32(bytes), high = _mm_cvtepu8_epi32(_mm_srli_si128(bytes, 4));
+      _mm_storeu_pd(out.corner + 0, _mm_cvtepi32_pd(low));
+      _mm_storeu_pd(out.corner + 2, _mm_cvtepi32_pd(_mm_srli_si128(low, 8)));
+      _mm_storeu_pd(out.corner + 4, _mm_cvtepi32_pd(high));
+      _mm_storeu_pd(out.corner + 6, _mm_cvtepi32_pd(_mm_srli_si128(high, 8)));
+    } else
+#endif
+    {
+      for (int r = 0; r < 4; ++r) {  // the corner pairs along x, one load each
+        T v[2];
+        std::memcpy(v, p + (r & 1) * row + (r >> 1) * slice, sizeof v);
+        out.corner[2 * r] = double(v[0]);
+        out.corner[2 * r + 1] = double(v[1]);
+      }
     }
     for (int k = 0; k < 8; ++k) {
       mn = std::min(mn, out.corner[k]);

@@ -14,6 +14,10 @@
 
 #include "render/renderers.h"
 
+#if defined(__SSE4_1__)
+#include <immintrin.h>
+#endif
+
 #include "core/huge_pages.h"
 #include "core/resource_usage.h"
 #include "render/cube_hull.h"
@@ -125,33 +129,58 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     std::vector<std::array<int32_t, 4>>& bounds = workspace.bounds;
     reserve_in_huge_pages(bounds, binning_room);
     bounds.resize(chunk.size());
-    cursor.assign(uint64_t(parts) * tile_count, 0);
+    // Per part, a count (then write position) per tile and one more slot, where cells that cover
+    // no pixel centre go: binning has no branch on it, which would mispredict where cells are
+    // smaller than pixels.
+    const uint64_t stride = tile_count + 1;
+    cursor.assign(uint64_t(parts) * stride, 0);
     auto part_range = [&](uint32_t part) {
       return std::pair<size_t, size_t>{chunk.size() * part / parts, chunk.size() * (part + 1) / parts};
     };
+    // The projection of both screen axes at once: pixel centres at i + 0.5 inside
+    // [a + min_a, a + max_a], and the same for b, the scalar arithmetic lane by lane. Clamped onto
+    // [0, size] and [-1, size - 1]: empty exactly when the rectangle covers no pixel centre on
+    // screen, and in range for the integer conversion whatever the camera.
+    auto project = [&](const CellVisit& c, bool& empty) {
+#if defined(__SSE4_1__)
+      const __m128d p = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_set_pd(b0, a0), _mm_mul_pd(_mm_set_pd(sy.x, sx.x), _mm_set1_pd(double(c.x)))),
+                                              _mm_mul_pd(_mm_set_pd(sy.y, sx.y), _mm_set1_pd(double(c.y)))),
+                                   _mm_mul_pd(_mm_set_pd(sy.z, sx.z), _mm_set1_pd(double(c.z))));
+      const __m128d half = _mm_set1_pd(0.5), e = _mm_set1_pd(eps);
+      __m128d lo = _mm_round_pd(_mm_sub_pd(_mm_sub_pd(_mm_add_pd(p, _mm_set_pd(hull.min_b, hull.min_a)), half), e), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+      __m128d hi = _mm_round_pd(_mm_add_pd(_mm_sub_pd(_mm_add_pd(p, _mm_set_pd(hull.max_b, hull.max_a)), half), e), _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+      lo = _mm_min_pd(_mm_max_pd(lo, _mm_setzero_pd()), _mm_set_pd(double(camera.height), double(camera.width)));
+      hi = _mm_min_pd(_mm_max_pd(hi, _mm_set1_pd(-1.0)), _mm_set_pd(double(camera.height) - 1, double(camera.width) - 1));
+      alignas(16) int32_t l[4], h[4];
+      _mm_store_si128(reinterpret_cast<__m128i*>(l), _mm_cvttpd_epi32(lo));
+      _mm_store_si128(reinterpret_cast<__m128i*>(h), _mm_cvttpd_epi32(hi));
+#else
+      const double p[2] = {a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z, b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z};
+      const double hull_min[2] = {hull.min_a, hull.min_b}, hull_max[2] = {hull.max_a, hull.max_b};
+      const double size[2] = {double(camera.width), double(camera.height)};
+      int32_t l[2], h[2];
+      for (int k = 0; k < 2; ++k) {
+        l[k] = int32_t(std::clamp(std::ceil(p[k] + hull_min[k] - 0.5 - eps), 0.0, size[k]));
+        h[k] = int32_t(std::clamp(std::floor(p[k] + hull_max[k] - 0.5 + eps), -1.0, size[k] - 1));
+      }
+#endif
+      empty = (l[0] > h[0]) | (l[1] > h[1]);
+      return std::array<int32_t, 4>{l[0], h[0], l[1], h[1]};
+    };
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
-      uint64_t* counts = cursor.data() + uint64_t(part) * tile_count;
+      uint64_t* counts = cursor.data() + uint64_t(part) * stride;
       uint64_t no_pixel = 0;
       const auto [begin, end] = part_range(part);
       for (size_t v = begin; v < end; ++v) {
-        const CellVisit& c = chunk[v];
-        const double a = a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z;
-        const double b = b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z;
-        // Pixel centres at i + 0.5 inside [a + min_a, a + max_a].
-        const double i_lo = std::ceil(a + hull.min_a - 0.5 - eps), i_hi = std::floor(a + hull.max_a - 0.5 + eps);
-        const double j_lo = std::ceil(b + hull.min_b - 0.5 - eps), j_hi = std::floor(b + hull.max_b - 0.5 + eps);
-        if (i_lo > i_hi || j_lo > j_hi || i_hi < 0 || j_hi < 0 || i_lo >= camera.width || j_lo >= camera.height) {
-          ++no_pixel;
-          bounds[v] = {1, 0, 1, 0};
-          continue;
-        }
-        const std::array<int32_t, 4> box{int32_t(std::max(0.0, i_lo)), int32_t(std::min(double(camera.width - 1), i_hi)),
-                                         int32_t(std::max(0.0, j_lo)), int32_t(std::min(double(camera.height - 1), j_hi))};
+        bool empty;
+        std::array<int32_t, 4> box = project(chunk[v], empty);
+        if (empty) box = {1, 0, 1, 0};
+        no_pixel += empty;
         bounds[v] = box;
         const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
         const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
-        if (tx0 == tx1 && ty0 == ty1) {  // most cells: a few pixels, one tile
-          ++counts[uint64_t(ty0) * tiles_x + tx0];
+        if (tx0 == tx1 && ty0 == ty1) {  // most cells: a few pixels, one tile (or none)
+          ++counts[empty ? tile_count : uint64_t(ty0) * tiles_x + tx0];
           continue;
         }
         for (uint32_t ty = ty0; ty <= ty1; ++ty)
@@ -164,29 +193,33 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     for (uint64_t t = 0; t < tile_count; ++t) {
       tile_start[t] = total_entries;
       for (uint32_t part = 0; part < parts; ++part) {
-        uint64_t& slot = cursor[uint64_t(part) * tile_count + t];
+        uint64_t& slot = cursor[uint64_t(part) * stride + t];
         const uint64_t n = slot;
         slot = total_entries;
         total_entries += n;
       }
     }
     tile_start[tile_count] = total_entries;
-    if (binned.capacity() < total_entries) {
+    // Each part's cells without a pixel are all written to one slot of its own past the end.
+    for (uint32_t part = 0; part < parts; ++part) cursor[uint64_t(part) * stride + tile_count] = total_entries + part;
+    if (binned.capacity() < total_entries + parts) {
       binned = {};  // no copy of the old contents
-      reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries, binning_room + binning_room / 4));
+      reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries + parts, binning_room + binning_room / 4));
     }
-    binned.resize(total_entries);
+    binned.resize(total_entries + parts);
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
-      uint64_t* next = cursor.data() + uint64_t(part) * tile_count;
+      uint64_t* next = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);
       for (size_t v = begin; v < end; ++v) {
         const std::array<int32_t, 4>& box = bounds[v];
-        if (box[0] > box[1]) continue;
         const ProjectedCell p{chunk[v], box[0], box[1], box[2], box[3]};
         const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
         const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
         if (tx0 == tx1 && ty0 == ty1) {
-          binned[next[uint64_t(ty0) * tiles_x + tx0]++] = p;
+          const bool empty = box[0] > box[1];
+          uint64_t& slot = next[empty ? tile_count : uint64_t(ty0) * tiles_x + tx0];
+          binned[slot] = p;
+          slot += !empty;
           continue;
         }
         for (uint32_t ty = ty0; ty <= ty1; ++ty)
