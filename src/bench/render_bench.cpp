@@ -69,7 +69,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
                            {"size", o.size}, {"views", o.views}, {"repeats", o.repeats},
                            {"table2", nlohmann::json::array()}, {"table3", nullptr}};
   Table t2({"isovalue", "active cells", "matryoshka ms/frame", "raycast ms/frame", "speedup", "isovalue change ms",
-            "cells visited", "culled", "pixels intersected"});
+            "first frame / steady", "cells visited", "culled", "pixels intersected"});
   auto scene_for = [&](std::vector<Surface> surfaces, RendererKind kind) {
     Scene s;
     s.volume_path = volume_path;
@@ -130,17 +130,22 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
             format_number(ours / peer.seconds_per_frame, 2) + "x", format_number(1000 * change_seconds, 1),
             format_number(1000 * peer_change, 1), std::to_string(peer.triangles)});
   };
+  // The frame buffers outlive an isovalue change, as in the viewer: the first frame after a query
+  // is then timed against the same view's steady frames.
+  FrameResult first;
   for (double q : o.isovalues) {
     const std::vector<Surface> surfaces = {Surface{q, {0.9f, 0.8f, 0.6f}, 1.0f}};
     const double change_start = now_seconds();
     session.set_surfaces(surfaces);
-    FrameResult first;
     session.render(views[1 % views.size()], first);
     const double change = now_seconds() - change_start;
     const Timing m = time_frames(session, views, o.repeats);
+    const double steady_same_view = m.per_view[1 % views.size()];
     nlohmann::json row = {{"isovalue", q}, {"active_cells", session.active_cells()[0]},
                           {"seconds_per_frame", m.seconds_per_frame}, {"per_view_seconds", m.per_view},
                           {"isovalue_change_seconds", change}, {"query_seconds", session.query_seconds()},
+                          {"first_frame_seconds", first.seconds}, {"steady_frame_seconds_same_view", steady_same_view},
+                          {"first_frame_over_steady", steady_same_view > 0 ? first.seconds / steady_same_view : 0.0},
                           {"layer_seconds", session.layer_seconds()}, {"layer_bytes", session.layer_bytes()},
                           {"layer_bytes_per_active_cell", session.active_cells()[0] ? double(session.layer_bytes()) / double(session.active_cells()[0]) : 0.0},
                           {"cells_visited", m.stats.cells_visited}, {"cells_culled", m.stats.cells_culled},
@@ -158,7 +163,9 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     compare_with_peer(q, change, row);
     report["table2"].push_back(row);
     t2.add({format_number(q, 2), std::to_string(session.active_cells()[0]), format_number(1000 * m.seconds_per_frame, 2),
-            baseline, ratio, format_number(1000 * change, 1), std::to_string(m.stats.cells_visited / views.size()),
+            baseline, ratio, format_number(1000 * change, 1),
+            format_number(1000 * first.seconds, 1) + " / " + format_number(1000 * steady_same_view, 1) + " ms",
+            std::to_string(m.stats.cells_visited / views.size()),
             std::to_string(m.stats.cells_culled / views.size()), std::to_string(m.stats.pixels_intersected / views.size())});
   }
   std::printf("Table 2: opaque isosurfaces one at a time, %ux%u, mean over %u generic views (median of %d frames each)\n%s",
