@@ -235,39 +235,51 @@ uint64_t MatryoshkaLayers::entries_from(uint64_t first) const {
   return inner_entries_[std::min(first, layers_)];
 }
 
-uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
+uint64_t MatryoshkaLayers::traverse(Vec3 d, std::vector<CellVisit>& out, const std::function<void(bool far_next)>& progress,
                                     const std::function<bool(uint64_t layer)>& enter, const BlockFilter& keep_block) const {
   if (!finished_) throw Error("internal: layers traversed before finish()");
   const int near_x = d.x >= 0 ? kPlaneXLow : kPlaneXHigh, far_x = near_x ^ 1;
   const int near_y = d.y >= 0 ? kPlaneYLow : kPlaneYHigh, far_y = near_y ^ 1;
   const int near_z = d.z >= 0 ? kPlaneZLow : kPlaneZHigh, far_z = near_z ^ 1;
+  uint64_t inner_end = layers_, skipped = 0;
+  for (uint64_t l = 0; l < layers_; ++l) {
+    if (enter && !enter(l)) {
+      inner_end = l;
+      break;
+    }
+    skipped += visit_plane(l, near_x, d, out, keep_block, false);
+    skipped += visit_plane(l, near_y, d, out, keep_block, false);
+    skipped += visit_plane(l, near_z, d, out, keep_block, false);
+    progress(false);
+  }
+  progress(true);
+  for (uint64_t l = inner_end; l-- > 0;) {
+    skipped += visit_plane(l, far_z, d, out, keep_block, true);
+    skipped += visit_plane(l, far_y, d, out, keep_block, true);
+    skipped += visit_plane(l, far_x, d, out, keep_block, true);
+    progress(false);
+  }
+  return skipped;
+}
+
+uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
+                                    const std::function<bool(uint64_t layer)>& enter, const BlockFilter& keep_block) const {
   std::vector<CellVisit> batch;
   auto flush = [&] {
     if (!batch.empty()) visit(std::span<const CellVisit>(batch.data(), batch.size()));
     batch.clear();
   };
-  uint64_t inner_end = layers_, skipped = 0;
-  for (uint64_t l = 0; l < layers_; ++l) {
-    if (enter) {
-      flush();
-      if (!enter(l)) {
-        inner_end = l;
-        break;
-      }
-    }
-    skipped += visit_plane(l, near_x, d, batch, keep_block, false);
-    skipped += visit_plane(l, near_y, d, batch, keep_block, false);
-    skipped += visit_plane(l, near_z, d, batch, keep_block, false);
-    if (batch.size() > 8192) flush();
-  }
-  // Everything before the far planes is delivered before the first far block is tested.
-  flush();
-  for (uint64_t l = inner_end; l-- > 0;) {
-    skipped += visit_plane(l, far_z, d, batch, keep_block, true);
-    skipped += visit_plane(l, far_y, d, batch, keep_block, true);
-    skipped += visit_plane(l, far_x, d, batch, keep_block, true);
-    if (batch.size() > 8192) flush();
-  }
+  std::function<bool(uint64_t)> enter_delivered;
+  if (enter) enter_delivered = [&](uint64_t l) {
+    flush();  // every earlier visit is delivered before enter(l)
+    return enter(l);
+  };
+  const uint64_t skipped = traverse(
+      d, batch, [&](bool far_next) {
+        // Everything before the far planes is delivered before the first far block is tested.
+        if (far_next || batch.size() > 8192) flush();
+      },
+      enter_delivered, keep_block);
   flush();
   return skipped;
 }

@@ -70,6 +70,12 @@ class MatryoshkaLayers {
   using BlockFilter = std::function<bool(const CellBox& box, bool far)>;
   uint64_t traverse(Vec3 direction, const std::function<void(std::span<const CellVisit>)>& visit,
                     const std::function<bool(uint64_t layer)>& enter = {}, const BlockFilter& keep_block = {}) const;
+  // The same order appended straight to `out`, the caller's buffer (no copy of each batch):
+  // progress(far_next) is called after each layer's planes and once before the first far plane
+  // (far_next true); the caller may take and clear what `out` holds there and in enter(l), but
+  // not in keep_block, which runs while a plane is being appended to `out`.
+  uint64_t traverse(Vec3 direction, std::vector<CellVisit>& out, const std::function<void(bool far_next)>& progress,
+                    const std::function<bool(uint64_t layer)>& enter = {}, const BlockFilter& keep_block = {}) const;
   // (cell, surface) entries of layers [first, layer_count()) (after finish()): what skipping from
   // `first` leaves out.
   uint64_t entries_from(uint64_t first) const;

@@ -441,23 +441,20 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // show (every cell's pixels lie in it). Near blocks are tested against the buffer as it is;
   // before the first far block everything pending is drawn, since the far planes lie behind all
   // of it and are where most of a closed surface hides.
-  bool far_seen = false;
   uint64_t blocks_skipped = 0;
-  auto keep_block = [&](const CellBox& box, bool far) -> bool {
+  auto keep_block = [&](const CellBox& box, bool) -> bool {
     if (!scene.layer_culling) return true;
-    if (far && !far_seen) {
-      far_seen = true;
-      draw_pending();
-    }
     if (!box_is_covered(box)) return true;
     ++blocks_skipped;
     return false;
   };
+  // The traversal appends to `order` itself (never touched while a plane is being appended); a
+  // full chunk is handed on between layers, and everything is drawn before the far planes.
   const uint64_t block_entries_skipped = layers.traverse(
-      camera.dir,
-      [&](std::span<const CellVisit> batch) {
-        order.insert(order.end(), batch.begin(), batch.end());
-        if (order.size() >= chunk_limit) chunk_full();
+      camera.dir, order,
+      [&](bool far_next) {
+        if (far_next && scene.layer_culling) draw_pending();
+        else if (order.size() >= chunk_limit) chunk_full();
       },
       enter_layer, keep_block);
   draw_pending();
