@@ -34,7 +34,7 @@ class BrickAccessor {
   }
 
  private:
-  const BrickView& brick_of_cell_slow(uint64_t x, uint64_t y, uint64_t z) {
+  __attribute__((noinline)) const BrickView& brick_of_cell_slow(uint64_t x, uint64_t y, uint64_t z) {
     const BrickGrid& g = volume_->grid();
     const uint64_t b[3] = {g.brick_of(0, x), g.brick_of(1, y), g.brick_of(2, z)};
     const uint64_t index = g.index(b[0], b[1], b[2]);
