@@ -43,7 +43,7 @@ void add_render_flags(CLI::App* sub, RenderFlags& f) {
   sub->add_option("--background", f.background, "r,g,b,a in [0,1]");
   sub->add_flag("--no-shading", f.no_shading, "Flat colours; no gradients computed");
   sub->add_flag("--no-layer-culling", f.no_layer_culling,
-                "Traverse every layer even when the pixels under an inner layer are already opaque (for measuring)");
+                "Traverse every layer and block even when the pixels under them are already opaque (for measuring)");
   sub->add_option("--method", f.method, "Intersection: exact (default) | marmitt | neubauer | linear | march");
   sub->add_option("--march-step", f.march_step, "Step of --method march, in cell widths (default 0.25)");
   sub->add_option("-o,--output", f.output, "PNG to write")->capture_default_str();
