@@ -6,9 +6,13 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <mutex>
 #include <set>
+#include <stdexcept>
+#include <thread>
 
 #include "core/error.h"
+#include "core/parallel.h"
 #include "generate/procedural.h"
 #include "import/import.h"
 #include "test_support.h"
@@ -77,14 +81,45 @@ std::vector<double> probe_values(const Volume& volume) {
   return qs;
 }
 
+// The cells of a query whose sink is called concurrently (query_per_thread), with the slot
+// contract checked: every slot below query_thread_slots, no two calls with one slot at once.
+std::vector<uint64_t> collect_tree_per_thread(const IntervalTree& tree, const Volume& volume, double q,
+                                              const QueryOptions& options) {
+  const uint32_t slots = query_thread_slots(options);
+  std::vector<std::vector<uint64_t>> parts(slots);
+  std::vector<std::atomic<int>> inside(slots);
+  std::atomic<bool> bad_slot{false}, overlap{false};
+  tree.query_per_thread(volume, q, [&](std::span<const ActiveCell> cells, uint32_t slot) {
+    if (slot >= slots) {
+      bad_slot = true;
+      return;
+    }
+    if (inside[slot].fetch_add(1) != 0) overlap = true;
+    for (const auto& c : cells) parts[slot].push_back((uint64_t(c.z) << 42) | (uint64_t(c.y) << 21) | c.x);
+    inside[slot].fetch_sub(1);
+  }, options);
+  EXPECT_FALSE(bad_slot);
+  EXPECT_FALSE(overlap);
+  std::vector<uint64_t> out;
+  for (const auto& p : parts) out.insert(out.end(), p.begin(), p.end());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// Several threads with pieces of 3 records, so that even these small queries are shared out
+// (split_records), and with the automatic split (small queries then run on the calling thread).
 std::vector<QueryOptions> other_query_options() {
-  QueryOptions two, all, walk, walk_two;
+  QueryOptions two, all, walk, walk_two, two_auto;
   two.threads = 2;
+  two.split_records = 3;
   all.threads = 0;
+  all.split_records = 5;
   walk.walk_u8_orders = true;
   walk_two.walk_u8_orders = true;
   walk_two.threads = 2;
-  return {two, all, walk, walk_two};
+  walk_two.split_records = 3;
+  two_auto.threads = 2;
+  return {two, all, walk, walk_two, two_auto};
 }
 
 void expect_all_variants_match(const std::string& volume_path, const ScratchDirectory& dir, uint64_t memory = 0) {
@@ -113,10 +148,16 @@ void expect_all_variants_match(const std::string& volume_path, const ScratchDire
       ASSERT_EQ(got, expected) << volume_path << " " << tree_variant_name(variant) << " metacell " << metacell << " q=" << q;
       // The other ways to run the same query: on two threads (pieces small enough to be shared
       // out even here), on all cores, walking u8 cell orders. Same set, each cell once.
-      for (const QueryOptions& o : other_query_options())
+      for (const QueryOptions& o : other_query_options()) {
         ASSERT_EQ(collect_tree(tree, volume, q, nullptr, o), expected)
             << volume_path << " " << tree_variant_name(variant) << " q=" << q << " threads " << o.threads << " walk "
-            << o.walk_u8_orders;
+            << o.walk_u8_orders << " split " << o.split_records;
+        if (o.threads != 1) {
+          ASSERT_EQ(collect_tree_per_thread(tree, volume, q, o), expected)
+              << volume_path << " " << tree_variant_name(variant) << " q=" << q << " per-thread sink, split "
+              << o.split_records;
+        }
+      }
     }
   }
 }
@@ -371,6 +412,81 @@ TEST(IntervalTree, CompactTreeIsFarBelowAByteAPerCellAndRespectsBricks) {
   o.metacell_edge = 6;
   EXPECT_THROW(build_tree(volume, dir.path("bad.tree"), o), Error);
   EXPECT_FALSE(std::filesystem::exists(dir.path("bad.tree")));
+}
+
+// Several threads: a ThreadLimit bounds the threads that deliver, a query too small to share
+// runs on the calling thread alone, stats count every cell once, and an error in a sink or in
+// the tree reaches the caller from whichever thread met it.
+TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
+  ScratchDirectory dir;
+  write_random_volume<uint8_t>(dir.path("v.vol"), {40, 36, 33}, VoxelType::u8, 30, 7);
+  Volume volume(dir.path("v.vol"));
+  for (TreeVariant variant : {TreeVariant::normal, TreeVariant::ordered}) {
+    TreeBuildOptions b;
+    b.variant = variant;
+    build_tree(volume, dir.path("t.tree"), b);
+    IntervalTree tree(dir.path("t.tree"));
+    const double q = 15;
+    QueryStats one;
+    const auto expected = collect_tree(tree, volume, q, &one);
+    ASSERT_GT(expected.size(), 1000u);
+    auto threads_used = [&](const QueryOptions& o, QueryStats* stats) {
+      std::mutex m;
+      std::set<std::thread::id> ids;
+      const QueryStats s = tree.query(volume, q, [&](std::span<const ActiveCell>) {
+        std::lock_guard<std::mutex> hold(m);
+        ids.insert(std::this_thread::get_id());
+      }, o);
+      if (stats) *stats = s;
+      return ids;
+    };
+    QueryOptions split;
+    split.threads = 0;
+    split.split_records = 2;
+    {
+      ThreadLimit limit(1);
+      EXPECT_EQ(query_thread_slots(split), 1u);
+      const auto ids = threads_used(split, nullptr);
+      EXPECT_EQ(ids, std::set<std::thread::id>{std::this_thread::get_id()});
+    }
+    {
+      ThreadLimit limit(2);
+      EXPECT_LE(query_thread_slots(split), 2u);
+      QueryStats s;
+      EXPECT_LE(threads_used(split, &s).size(), 2u);
+      EXPECT_EQ(s.active_cells, one.active_cells);
+      EXPECT_EQ(s.cells_tested, one.cells_tested);
+      EXPECT_EQ(s.entries, one.entries);
+      // A query of 10^3 cells is far below the work a second thread pays for: the calling
+      // thread alone.
+      write_random_volume<uint8_t>(dir.path("small.vol"), {11, 11, 11}, VoxelType::u8, 30, 8);
+      Volume small_volume(dir.path("small.vol"));
+      build_tree(small_volume, dir.path("small.tree"), b);
+      IntervalTree small_tree(dir.path("small.tree"));
+      QueryOptions automatic;
+      automatic.threads = 2;
+      std::set<std::thread::id> ids;
+      std::mutex m;
+      uint64_t cells = 0;
+      small_tree.query(small_volume, q, [&](std::span<const ActiveCell> c) {
+        std::lock_guard<std::mutex> hold(m);
+        ids.insert(std::this_thread::get_id());
+        cells += c.size();
+      }, automatic);
+      EXPECT_GT(cells, 100u);
+      EXPECT_EQ(ids, std::set<std::thread::id>{std::this_thread::get_id()});
+    }
+    QueryOptions one_thread;
+    EXPECT_EQ(query_thread_slots(one_thread), 1u);
+    // A sink that throws: the caller gets its exception, whichever thread called it.
+    std::atomic<int> calls{0};
+    EXPECT_THROW(tree.query(volume, q, [&](std::span<const ActiveCell>) {
+      if (calls.fetch_add(1) == 2) throw std::runtime_error("sink failed");
+    }, split), std::runtime_error);
+    EXPECT_THROW(tree.query_per_thread(volume, q, [&](std::span<const ActiveCell>, uint32_t) {
+      throw std::runtime_error("sink failed");
+    }, split), std::runtime_error);
+  }
 }
 
 TEST(IntervalTree, RefusesAMismatchedVolume) {

@@ -5,7 +5,9 @@
 #include "tree/interval_tree.h"
 
 #include <bit>
+#include <atomic>
 #include <chrono>
+#include <exception>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
@@ -14,9 +16,9 @@
 #include <type_traits>
 #include <vector>
 
-#include <tbb/enumerable_thread_specific.h>
-#include <tbb/parallel_for.h>
+#include <tbb/global_control.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 
 #include "core/byte_order.h"
 #include "core/checksum.h"
@@ -187,12 +189,45 @@ struct IsoTest {
   double value = 0;
 };
 
-// One query's state: the tree, the volume, the isovalue, the output batch.
+// A thread's output batch, kept for its next query: a query pays no allocation and no page
+// faults for it (a query of 100 K cells takes 0.2 ms). A query on a thread whose batch is in use
+// (a sink that queries again) gets a batch of its own.
+class BatchLease {
+ public:
+  BatchLease() {
+    thread_local Buffer kept;
+    if (kept.busy) {
+      own_ = std::make_unique<Buffer>();
+      buffer_ = own_.get();
+    } else {
+      buffer_ = &kept;
+    }
+    buffer_->busy = true;
+  }
+  ~BatchLease() { buffer_->busy = false; }
+  BatchLease(const BatchLease&) = delete;
+  BatchLease& operator=(const BatchLease&) = delete;
+  // Room for `cells` cells and one spare, keeping those stored.
+  ActiveCell* reserve(size_t cells) {
+    if (buffer_->cells.size() < cells + 1) buffer_->cells.resize(cells + 1);
+    return buffer_->cells.data();
+  }
+
+ private:
+  struct Buffer {
+    std::vector<ActiveCell> cells;
+    bool busy = false;
+  };
+  Buffer* buffer_;
+  std::unique_ptr<Buffer> own_;
+};
+
+// One query's state: the tree, the volume, the isovalue, the output batch. With several threads
+// each has its own (brick views, batch) and they share the descent's pieces.
 class TreeQuery {
  public:
-  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink,
-            const QueryOptions& options)
-      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink), walk_u8_orders_(options.walk_u8_orders) {
+  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const QueryOptions& options)
+      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), walk_u8_orders_(options.walk_u8_orders) {
     const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant, header_.metacell_edge);
     bits_ = g.bits;
     record_edge_ = g.record_edge;
@@ -211,8 +246,11 @@ class TreeQuery {
     orders_[1] = base + header_.sections[kSectionHighOrders].offset;
   }
 
-  template <typename T>
-  QueryStats run();
+  // Where batches go: `sink` (under `lock` when several threads share it) or `slot_sink` with
+  // this thread's slot.
+  void deliver_to(const ActiveCellSink* sink, const ActiveCellSlotSink* slot_sink, uint32_t slot, std::mutex* lock) {
+    sink_ = sink, slot_sink_ = slot_sink, slot_ = slot, lock_ = lock;
+  }
 
   // list 0 = low (case A), 1 = high (case B), 2 = whole node (case C, through the low list),
   // 3 = constant groups (all cells active, untested).
@@ -223,6 +261,9 @@ class TreeQuery {
   };
   void plan();
   const std::vector<WorkRange>& work() const { return work_; }
+  // Time to read a range, in units of about one delivered cell of the normal tree's untested
+  // ranges (~2 ns): what the threads' shares are balanced on.
+  uint64_t work_units(const WorkRange& w) const;
   template <typename T>
   void execute(const WorkRange& w);
   void finish() { flush(); }
@@ -230,9 +271,12 @@ class TreeQuery {
 
  private:
   static constexpr size_t kBatch = 4096;
+  // A thread that finds the shared sink busy keeps filling its batch, up to this many cells,
+  // rather than wait for the lock.
+  static constexpr size_t kMaxBatch = 8 * kBatch;
   void emit(uint32_t x, uint32_t y, uint32_t z) {
     batch_[batch_size_++] = {x, y, z};
-    if (batch_size_ == kBatch) flush();
+    if (batch_size_ == batch_limit_) batch_full();
   }
   // The cells k (bit k of `mask`, k = dx + 2 dy + 4 dz) of the group whose first cell is `first`
   // = (x, y, z, 0), in ascending k. Branch-free: every one of the 8 cells is stored, as 16 bytes,
@@ -241,14 +285,14 @@ class TreeQuery {
   __attribute__((always_inline)) void emit_group(__m128i first, uint32_t mask) {
     alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
                                                                 {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
-    if (batch_size_ > kBatch - 8) flush();
-    uint8_t* const out = reinterpret_cast<uint8_t*>(batch_.data() + batch_size_);
+    if (batch_size_ > batch_limit_ - 8) batch_full();
+    uint8_t* const out = reinterpret_cast<uint8_t*>(batch_ + batch_size_);
     const uint8_t* at = kGroupEmitOffsets[mask].data();
     for (int c = 0; c < 8; ++c)
       _mm_storeu_si128(reinterpret_cast<__m128i*>(out + at[c]),
                        _mm_add_epi32(first, _mm_load_si128(reinterpret_cast<const __m128i*>(kCellOffsets[c]))));
     batch_size_ += size_t(std::popcount(mask));
-    if (batch_size_ == kBatch) flush();
+    if (batch_size_ == batch_limit_) batch_full();
   }
   // [mask][k]: sizeof(ActiveCell) times the number of set bits of `mask` below bit k.
   static constexpr auto kGroupEmitOffsets = [] {
@@ -257,12 +301,37 @@ class TreeQuery {
       for (uint32_t k = 0; k < 8; ++k) t[m][k] = uint8_t(sizeof(ActiveCell) * std::popcount(m & ((1u << k) - 1)));
     return t;
   }();
+  // Hands the batch over; a shared sink is waited for.
   void flush() {
-    if (batch_size_) {
-      stats_.active_cells += batch_size_;
-      sink_(std::span<const ActiveCell>(batch_.data(), batch_size_));
-      batch_size_ = 0;
+    if (!batch_size_) return;
+    if (lock_) {
+      std::lock_guard<std::mutex> hold(*lock_);
+      deliver();
+    } else {
+      deliver();
     }
+  }
+  // The batch is full: a shared sink that another thread holds is not waited for while the batch
+  // may still grow.
+  __attribute__((noinline)) void batch_full() {
+    if (lock_ && batch_limit_ < kMaxBatch) {
+      if (!lock_->try_lock()) {
+        batch_limit_ *= 2;
+        batch_ = lease_.reserve(batch_limit_);
+        return;
+      }
+      std::lock_guard<std::mutex> hold(*lock_, std::adopt_lock);
+      deliver();
+      return;
+    }
+    flush();
+  }
+  void deliver() {
+    stats_.active_cells += batch_size_;
+    const std::span<const ActiveCell> cells(batch_, batch_size_);
+    batch_size_ = 0;
+    if (slot_sink_) (*slot_sink_)(cells, slot_);
+    else (*sink_)(cells);
   }
   uint64_t ref(int list, uint64_t index) const {
     uint64_t v;
@@ -294,7 +363,10 @@ class TreeQuery {
   const TreeHeader& header_;
   BrickAccessor accessor_;
   double q_;
-  const ActiveCellSink& sink_;
+  const ActiveCellSink* sink_ = nullptr;
+  const ActiveCellSlotSink* slot_sink_ = nullptr;
+  uint32_t slot_ = 0;
+  std::mutex* lock_ = nullptr;
   bool walk_u8_orders_ = false;
   std::array<uint8_t, 3> bits_;
   uint32_t record_edge_ = 1;  // cells per record edge
@@ -307,8 +379,9 @@ class TreeQuery {
     if (begin < end) work_.push_back({list, begin, end, test});
   }
 
-  std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch + 1);  // + 1: emit_group's 16-byte stores
-  size_t batch_size_ = 0;
+  BatchLease lease_;
+  ActiveCell* batch_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
+  size_t batch_size_ = 0, batch_limit_ = kBatch;
   QueryStats stats_;
   std::vector<WorkRange> work_;
 };
@@ -339,15 +412,15 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
     if (!test) {
       // Active untested: straight into the batch, a batch-full at a time.
       for (uint64_t i = begin; i < end;) {
-        const uint64_t n = std::min<uint64_t>(end - i, kBatch - batch_size_);
-        ActiveCell* out = batch_.data() + batch_size_;
+        const uint64_t n = std::min<uint64_t>(end - i, batch_limit_ - batch_size_);
+        ActiveCell* out = batch_ + batch_size_;
         for (uint64_t j = 0; j < n; ++j) {
           uint64_t x, y, z;
           cell_at(i + j, x, y, z);
           out[j] = {uint32_t(x), uint32_t(y), uint32_t(z)};
         }
         batch_size_ += n, i += n;
-        if (batch_size_ == kBatch) flush();
+        if (batch_size_ == batch_limit_) batch_full();
       }
       return;
     }
@@ -828,19 +901,53 @@ void TreeQuery::execute(const WorkRange& w) {
   else entries<T>(w.list, w.begin, w.end, w.test);
 }
 
-template <typename T>
-QueryStats TreeQuery::run() {
-  const auto start = std::chrono::steady_clock::now();
-  stats_.isovalue = q_;
-  plan();
-  for (const WorkRange& w : work_) execute<T>(w);
-  flush();
-  stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  return stats_;
+uint64_t TreeQuery::work_units(const WorkRange& w) const {
+  const uint64_t n = w.end - w.begin;
+  if (w.list == 3) return 2 * n;  // constant groups: eight stores each
+  switch (header_.variant) {
+    case TreeVariant::normal: return w.test ? 4 * n : n;
+    case TreeVariant::compact: return uint64_t(record_edge_) * record_edge_ * record_edge_ * n;
+    default: {
+      const bool walked = header_.voxel_type != VoxelType::u8 || (walk_u8_orders_ && header_.variant == TreeVariant::ordered);
+      return (walked ? 32 : 8) * n;
+    }
+  }
 }
+
+namespace {
+
+// Below this much work (about 30 us) a second thread costs more than it saves: waking a worker
+// takes tens of microseconds here.
+constexpr uint64_t kSerialWorkUnits = 16384;
+// Pieces: about this many per thread, so that a thread that starts late (or is descheduled)
+// still gets its share, and at least kMinPieceUnits each, so that taking a piece stays cheap.
+constexpr uint64_t kPiecesPerThread = 8, kMinPieceUnits = 2048;
+
+uint32_t helper_threads(const QueryOptions& options) {
+  if (options.threads == 1) return 0;
+  size_t n = std::min<size_t>(size_t(tbb::this_task_arena::max_concurrency()),
+                              tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism));
+  if (options.threads > 1) n = std::min<size_t>(n, size_t(options.threads));
+  return n > 1 ? uint32_t(n - 1) : 0;
+}
+
+}  // namespace
+
+uint32_t query_thread_slots(const QueryOptions& options) { return 1 + helper_threads(options); }
 
 QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink,
                                 const QueryOptions& options) const {
+  return run_query(volume, isovalue, &sink, nullptr, options);
+}
+
+QueryStats IntervalTree::query_per_thread(const Volume& volume, double isovalue, const ActiveCellSlotSink& sink,
+                                          const QueryOptions& options) const {
+  return run_query(volume, isovalue, nullptr, &sink, options);
+}
+
+QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const ActiveCellSink* sink,
+                                   const ActiveCellSlotSink* slot_sink, const QueryOptions& options) const {
+  const auto start = std::chrono::steady_clock::now();
   check_volume(volume);
   // A range-limited tree lacks cells active only outside its range: refuse rather than answer short.
   if ((header_.flags & kTreeFlagRangeLimited) && !(isovalue >= header_.range_low && isovalue <= header_.range_high)) {
@@ -849,55 +956,86 @@ QueryStats IntervalTree::query(const Volume& volume, double isovalue, const Acti
                   isovalue, header_.range_low, header_.range_high);
     throw Error(path() + text, 2);
   }
-  if (options.threads == 1) {
-    TreeQuery query(*this, volume, isovalue, sink, options);
-    return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
+  // The descent is planned on this thread; its ranges are then read here alone, or, with several
+  // threads and enough work, cut into pieces of about equal work that the threads take in turn
+  // (an atomic counter) while this thread starts on them at once, so a worker that wakes late
+  // takes less and a small query loses nothing. Each thread has its own query state (brick views,
+  // output batch).
+  TreeQuery main(*this, volume, isovalue, options);
+  main.plan();
+  const uint32_t helpers = helper_threads(options);
+  uint64_t total = 0;
+  for (const TreeQuery::WorkRange& w : main.work()) total += main.work_units(w);
+  auto finish = [&](QueryStats stats) {
+    stats.isovalue = isovalue;
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return stats;
+  };
+  if (helpers == 0 || (options.split_records == 0 && total < kSerialWorkUnits)) {
+    main.deliver_to(sink, slot_sink, 0, nullptr);
+    dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
+      for (const TreeQuery::WorkRange& w : main.work()) main.execute<decltype(tag)>(w);
+    });
+    main.finish();
+    return finish(main.stats());
   }
-  // Several threads: the descent is planned once, its ranges cut into pieces of a few thousand
-  // records, and the pieces shared out; each thread has its own query state (brick views,
-  // output batch) and hands full batches to the sink under a lock.
-  const auto start = std::chrono::steady_clock::now();
-  TreeQuery planner(*this, volume, isovalue, sink, options);
-  planner.plan();
-  const uint64_t piece = header_.variant == TreeVariant::normal ? 32768 : header_.variant == TreeVariant::compact ? 64 : 4096;
   std::vector<TreeQuery::WorkRange> pieces;
-  for (const TreeQuery::WorkRange& w : planner.work())
-    for (uint64_t b = w.begin; b < w.end; b += piece) pieces.push_back({w.list, b, std::min(w.end, b + piece), w.test});
-  std::mutex sink_mutex;
-  const ActiveCellSink locked = [&](std::span<const ActiveCell> cells) {
-    std::lock_guard<std::mutex> lock(sink_mutex);
-    sink(cells);
-  };
-  tbb::enumerable_thread_specific<std::unique_ptr<TreeQuery>> locals(
-      [&] { return std::make_unique<TreeQuery>(*this, volume, isovalue, locked, options); });
-  auto work = [&] {
-    tbb::parallel_for(
-        tbb::blocked_range<size_t>(0, pieces.size(), 1),
-        [&](const tbb::blocked_range<size_t>& r) {
-          TreeQuery& q = *locals.local();
-          dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
-            for (size_t i = r.begin(); i < r.end(); ++i) q.execute<decltype(tag)>(pieces[i]);
-          });
-        },
-        tbb::simple_partitioner());
-  };
-  // A caller's ThreadLimit already bounds the current arena: a new arena only for a lower bound.
-  if (options.threads > 1 && tbb::this_task_arena::max_concurrency() > options.threads) {
-    tbb::task_arena arena(options.threads);
-    arena.execute(work);
-  } else {
-    work();
+  {
+    const uint64_t piece_units = std::max(kMinPieceUnits, total / (kPiecesPerThread * (helpers + 1)));
+    for (const TreeQuery::WorkRange& w : main.work()) {
+      const uint64_t per_record = std::max<uint64_t>(1, main.work_units({w.list, 0, 1, w.test}));
+      const uint64_t records = options.split_records ? options.split_records : std::max<uint64_t>(1, piece_units / per_record);
+      for (uint64_t b = w.begin; b < w.end; b += records) pieces.push_back({w.list, b, std::min(w.end, b + records), w.test});
+    }
   }
-  QueryStats stats = planner.stats();
-  stats.isovalue = isovalue;
-  for (auto& q : locals) {
-    q->finish();
-    stats.active_cells += q->stats().active_cells;
-    stats.cells_tested += q->stats().cells_tested;
-    stats.entries += q->stats().entries;
+  std::atomic<size_t> next{0};
+  std::mutex lock;
+  std::vector<QueryStats> helper_stats(helpers);
+  // Takes pieces until none is left; stops everyone on an error (a corrupt reference, a sink
+  // that throws), which tbb hands to the wait below.
+  auto take_pieces = [&](TreeQuery& q) {
+    try {
+      dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
+        for (size_t i; (i = next.fetch_add(1, std::memory_order_relaxed)) < pieces.size();)
+          q.execute<decltype(tag)>(pieces[i]);
+      });
+      q.finish();
+    } catch (...) {
+      next.store(pieces.size(), std::memory_order_relaxed);
+      throw;
+    }
+  };
+  std::mutex* const shared_lock = sink ? &lock : nullptr;
+  tbb::task_group group;
+  const uint32_t spawned = uint32_t(std::min<size_t>(helpers, pieces.size() - 1));
+  for (uint32_t h = 0; h < spawned; ++h)
+    group.run([&, h] {
+      if (next.load(std::memory_order_relaxed) >= pieces.size()) return;  // all taken already
+      TreeQuery q(*this, volume, isovalue, options);
+      q.deliver_to(sink, slot_sink, h + 1, shared_lock);
+      take_pieces(q);
+      helper_stats[h] = q.stats();
+    });
+  main.deliver_to(sink, slot_sink, 0, shared_lock);
+  std::exception_ptr error;
+  try {
+    take_pieces(main);
+  } catch (...) {
+    error = std::current_exception();
   }
-  stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  return stats;
+  try {
+    group.wait();
+  } catch (...) {
+    if (!error) error = std::current_exception();
+  }
+  if (error) std::rethrow_exception(error);
+  QueryStats stats = main.stats();
+  for (const QueryStats& h : helper_stats) {
+    stats.active_cells += h.active_cells;
+    stats.cells_tested += h.cells_tested;
+    stats.entries += h.entries;
+  }
+  return finish(stats);
 }
 
 }  // namespace matryoshka

@@ -30,8 +30,13 @@ struct QueryStats {
 struct QueryOptions {
   // 1: this thread only. 0: as many threads as TBB may use here (honouring a ThreadLimit).
   // N > 1: at most N. With several threads the sink is still called by one thread at a time,
-  // but its batches arrive in no fixed order; the set of cells is the same.
+  // but its batches arrive in no fixed order; the set of cells is the same. A query too small to
+  // gain from a second thread (a few tens of microseconds of work) runs on the calling thread.
   int threads = 1;
+  // With several threads: 0 shares the query out in pieces of about equal work, sized from the
+  // query; N > 0 cuts it into pieces of at most N records and shares them out however small the
+  // query is (tests use it to exercise the split on small volumes).
+  uint64_t split_records = 0;
   // u8 ordered trees: walk each group's order bytes cell by cell, stopping early (fewer cells
   // read), instead of testing the whole group's 8 cells in SSE registers (less time here; see
   // `matryoshka bench trees`). Other voxel types always walk the orders.
@@ -55,11 +60,19 @@ class IntervalTree {
   // Streams every active cell for `isovalue` (closed convention: min <= q <= max) to `sink`, each once.
   QueryStats query(const Volume& volume, double isovalue, const ActiveCellSink& sink,
                    const QueryOptions& options = {}) const;
+  // The same cells, but with several threads the sink is called concurrently, from each thread
+  // that takes part with its own `slot` (0 <= slot < query_thread_slots(options), evaluated where
+  // the query runs): calls with the same slot never overlap, so a caller can keep per-slot state
+  // without locks. Nothing serialises the deliveries.
+  QueryStats query_per_thread(const Volume& volume, double isovalue, const ActiveCellSlotSink& sink,
+                              const QueryOptions& options = {}) const;
   // Verifies every chunk checksum now (reads the whole file).
   void verify_all() const;
 
  private:
   friend class TreeQuery;
+  QueryStats run_query(const Volume& volume, double isovalue, const ActiveCellSink* sink,
+                       const ActiveCellSlotSink* slot_sink, const QueryOptions& options) const;
   void ensure_verified(int section, uint64_t byte_begin, uint64_t byte_end) const;
   NodeRecord node(uint32_t position) const;
   BucketRecord bucket(uint64_t index) const;
@@ -73,5 +86,9 @@ class IntervalTree {
 };
 
 bool is_tree_file(const std::string& path);
+
+// How many threads (distinct slots) a query with `options` may use on this thread, under its
+// ThreadLimit and task arena: at least 1.
+uint32_t query_thread_slots(const QueryOptions& options);
 
 }  // namespace matryoshka
