@@ -20,7 +20,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
   nlohmann::json report = {{"benchmark", "trees"}, {"machine", machine_facts()}, {"repeats", options.repeats},
                            {"volumes", nlohmann::json::array()}};
   Table table({"volume", "cells", "structure", "bytes", "bytes/cell", "build s", "M cells/s", "queries", "total s",
-               "tested/active", "vs table scan", "time / normal", "2 threads, 1 iso"});
+               "tested/active", "vs table scan", "time / normal", "2 threads, 1 iso", "2 thr, slot sink"});
   for (const std::string& input : options.volumes) {
     const std::string path = ensure_volume_file(input, options.scratch_directory);
     Volume volume(path);
@@ -57,7 +57,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
     table.add({std::filesystem::path(input).filename().string(), std::to_string(volume.cell_count()),
                "table scan (baseline)", std::to_string(table_bytes),
                format_number(double(table_bytes) / double(volume.cell_count())), format_number(table_build), "-",
-               std::to_string(isovalues.size()), format_number(table_total, 4), "1.000", "1.00x", "-", "-"});
+               std::to_string(isovalues.size()), format_number(table_total, 4), "1.000", "1.00x", "-", "-", "-"});
     // Baseline 2: reading the volume itself, every cell's 8 corners, on a subset of isovalues.
     {
       ThreadLimit limit(options.threads);
@@ -71,7 +71,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
       vj["structures"].push_back({{"structure", "brute force: volume scan"}, {"bytes", 0}, {"queries_measured", subset.size()},
                                   {"measured_seconds", measured}, {"total_seconds_projected", projected}});
       table.add({"", "", "volume scan (baseline)", "0", "0", "-", "-", std::to_string(subset.size()) + " of " + std::to_string(isovalues.size()),
-                 format_number(projected, 4) + " (projected)", "8 reads/cell", format_number(table_total / projected, 3) + "x", "-", "-"});
+                 format_number(projected, 4) + " (projected)", "8 reads/cell", format_number(table_total / projected, 3) + "x", "-", "-", "-"});
     }
     // The paper's three trees, then the compact index (metacells of 8^3 cells) beyond it. The
     // ordered tree is queried twice: as the reference reader does by default (u8 groups tested
@@ -133,7 +133,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
       // One isovalue on one thread and on two: the one with the fewest active cells among those
       // with at least 100 K (the normal tree's counts), every cell delivered; same set checked.
       nlohmann::json threads_json;
-      std::string speedup_text = "-";
+      std::string speedup_text = "-", slot_speedup_text = "-";
       {
         size_t pick = SIZE_MAX;
         for (size_t i = 0; i < normal_queries.size(); ++i)
@@ -142,31 +142,49 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
             pick = i;
         if (pick != SIZE_MAX) {
           const double q = isovalues[pick];
-          double seconds[2] = {0, 0};
-          uint64_t sums[2] = {0, 0}, counts[2] = {0, 0};
-          for (int t = 0; t < 2; ++t) {
-            ThreadLimit limit(t + 1);
+          // t = 0: 1 thread; 1: 2 threads, one sink called under a lock (query); 2: 2 threads,
+          // a sink per thread (query_per_thread), its sums added after.
+          double seconds[3] = {0, 0, 0};
+          uint64_t sums[3] = {0, 0, 0}, counts[3] = {0, 0, 0};
+          for (int t = 0; t < 3; ++t) {
+            ThreadLimit limit(t == 0 ? 1 : 2);
             QueryOptions o = query_options;
-            o.threads = t + 1;
+            o.threads = t == 0 ? 1 : 2;
             std::vector<double> times;
             for (int r = 0; r < 5 * options.repeats; ++r) {
               uint64_t sum = 0;
-              const QueryStats s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
-                for (const ActiveCell& c : cells) sum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
-              }, o);
+              QueryStats s;
+              if (t < 2) {
+                s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
+                  for (const ActiveCell& c : cells) sum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
+                }, o);
+              } else {
+                struct alignas(64) Slot {
+                  uint64_t sum = 0;
+                };
+                std::vector<Slot> slots(query_thread_slots(o));
+                s = tree.query_per_thread(volume, q, [&](std::span<const ActiveCell> cells, uint32_t slot) {
+                  uint64_t local = 0;
+                  for (const ActiveCell& c : cells) local += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
+                  slots[slot].sum += local;
+                }, o);
+                for (const Slot& slot : slots) sum += slot.sum;
+              }
               times.push_back(s.seconds);
               sums[t] = sum, counts[t] = s.active_cells;
             }
             seconds[t] = median_of(times);
           }
-          const bool same = sums[0] == sums[1] && counts[0] == counts[1];
+          const bool same = sums[0] == sums[1] && counts[0] == counts[1] && sums[0] == sums[2] && counts[0] == counts[2];
           if (!same)
             std::fprintf(stderr, "bench: %s %s: 2 threads delivered other cells than 1 at q=%g\n", input.c_str(),
                          tree_variant_name(variant), q);
           threads_json = {{"isovalue", q}, {"active_cells", counts[0]}, {"seconds_1_thread", seconds[0]},
                           {"seconds_2_threads", seconds[1]}, {"speedup_2_threads", seconds[0] / seconds[1]},
-                          {"same_cells", same}};
+                          {"seconds_2_threads_slot_sink", seconds[2]},
+                          {"speedup_2_threads_slot_sink", seconds[0] / seconds[2]}, {"same_cells", same}};
           speedup_text = format_number(seconds[0] / seconds[1], 2) + "x";
+          slot_speedup_text = format_number(seconds[0] / seconds[2], 2) + "x";
         }
       }
       const std::string name = std::string(tree_variant_name(variant)) + (config.walk ? " (orders walked)" : "");
@@ -188,7 +206,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
                  format_number(double(build.tree_bytes) / double(volume.cell_count())), format_number(build_s),
                  format_number(double(volume.cell_count()) / build_s / 1e6, 1), std::to_string(isovalues.size()),
                  format_number(total, 4), format_number(tested_ratio), format_number(table_total / total, 2) + "x",
-                 normal_total > 0 ? format_number(total / normal_total, 2) + "x" : "-", speedup_text});
+                 normal_total > 0 ? format_number(total / normal_total, 2) + "x" : "-", speedup_text, slot_speedup_text});
     }
     vj["checksum"] = checksum_sink;
     report["volumes"].push_back(vj);
@@ -197,7 +215,8 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
   std::printf("(queries single-threaded, every active cell delivered to the caller; medians of %d runs; "
               "\"tested/active\" counts cells whose corners were read per active cell delivered; \"time / normal\": total s over "
               "the normal tree's; \"2 threads, 1 iso\": one query's speed-up on 2 threads, for the isovalue with the fewest "
-              "active cells among those with >= 100 K)\n",
+              "active cells among those with >= 100 K, one sink called under a lock; \"2 thr, slot sink\": the same "
+              "with a sink per thread, query_per_thread)\n",
               options.repeats);
   return report;
 }

@@ -271,12 +271,12 @@ class TreeQuery {
 
  private:
   static constexpr size_t kBatch = 4096;
-  // A thread that finds the shared sink busy keeps filling its batch, up to this many cells,
-  // rather than wait for the lock.
+  // A thread that finds the shared sink busy goes on filling a batch after the full one, up to
+  // this many cells, rather than wait for the lock; both go to the sink in one call.
   static constexpr size_t kMaxBatch = 8 * kBatch;
   void emit(uint32_t x, uint32_t y, uint32_t z) {
     batch_[batch_size_++] = {x, y, z};
-    if (batch_size_ == batch_limit_) batch_full();
+    if (batch_size_ == kBatch) batch_full();
   }
   // The cells k (bit k of `mask`, k = dx + 2 dy + 4 dz) of the group whose first cell is `first`
   // = (x, y, z, 0), in ascending k. Branch-free: every one of the 8 cells is stored, as 16 bytes,
@@ -285,14 +285,14 @@ class TreeQuery {
   __attribute__((always_inline)) void emit_group(__m128i first, uint32_t mask) {
     alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
                                                                 {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
-    if (batch_size_ > batch_limit_ - 8) batch_full();
+    if (batch_size_ > kBatch - 8) batch_full();
     uint8_t* const out = reinterpret_cast<uint8_t*>(batch_ + batch_size_);
     const uint8_t* at = kGroupEmitOffsets[mask].data();
     for (int c = 0; c < 8; ++c)
       _mm_storeu_si128(reinterpret_cast<__m128i*>(out + at[c]),
                        _mm_add_epi32(first, _mm_load_si128(reinterpret_cast<const __m128i*>(kCellOffsets[c]))));
     batch_size_ += size_t(std::popcount(mask));
-    if (batch_size_ == batch_limit_) batch_full();
+    if (batch_size_ == kBatch) batch_full();
   }
   // [mask][k]: sizeof(ActiveCell) times the number of set bits of `mask` below bit k.
   static constexpr auto kGroupEmitOffsets = [] {
@@ -303,7 +303,7 @@ class TreeQuery {
   }();
   // Hands the batch over; a shared sink is waited for.
   void flush() {
-    if (!batch_size_) return;
+    if (!batch_size_ && !pending_) return;
     if (lock_) {
       std::lock_guard<std::mutex> hold(*lock_);
       deliver();
@@ -314,10 +314,12 @@ class TreeQuery {
   // The batch is full: a shared sink that another thread holds is not waited for while the batch
   // may still grow.
   __attribute__((noinline)) void batch_full() {
-    if (lock_ && batch_limit_ < kMaxBatch) {
+    if (lock_ && pending_ + kBatch < kMaxBatch) {
       if (!lock_->try_lock()) {
-        batch_limit_ *= 2;
-        batch_ = lease_.reserve(batch_limit_);
+        pending_ += batch_size_;
+        base_ = lease_.reserve(pending_ + kBatch);
+        batch_ = base_ + pending_;
+        batch_size_ = 0;
         return;
       }
       std::lock_guard<std::mutex> hold(*lock_, std::adopt_lock);
@@ -327,9 +329,10 @@ class TreeQuery {
     flush();
   }
   void deliver() {
-    stats_.active_cells += batch_size_;
-    const std::span<const ActiveCell> cells(batch_, batch_size_);
-    batch_size_ = 0;
+    const std::span<const ActiveCell> cells(base_, pending_ + batch_size_);
+    stats_.active_cells += cells.size();
+    batch_ = base_;
+    batch_size_ = pending_ = 0;
     if (slot_sink_) (*slot_sink_)(cells, slot_);
     else (*sink_)(cells);
   }
@@ -380,8 +383,11 @@ class TreeQuery {
   }
 
   BatchLease lease_;
-  ActiveCell* batch_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
-  size_t batch_size_ = 0, batch_limit_ = kBatch;
+  // The cells not yet delivered are base_[0, pending_ + batch_size_): pending_ of batches that
+  // found the shared sink busy, then the batch being filled, batch_ = base_ + pending_.
+  ActiveCell* base_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
+  ActiveCell* batch_ = base_;
+  size_t batch_size_ = 0, pending_ = 0;
   QueryStats stats_;
   std::vector<WorkRange> work_;
 };
@@ -412,7 +418,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
     if (!test) {
       // Active untested: straight into the batch, a batch-full at a time.
       for (uint64_t i = begin; i < end;) {
-        const uint64_t n = std::min<uint64_t>(end - i, batch_limit_ - batch_size_);
+        const uint64_t n = std::min<uint64_t>(end - i, kBatch - batch_size_);
         ActiveCell* out = batch_ + batch_size_;
         for (uint64_t j = 0; j < n; ++j) {
           uint64_t x, y, z;
@@ -420,7 +426,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
           out[j] = {uint32_t(x), uint32_t(y), uint32_t(z)};
         }
         batch_size_ += n, i += n;
-        if (batch_size_ == batch_limit_) batch_full();
+        if (batch_size_ == kBatch) batch_full();
       }
       return;
     }
