@@ -6,8 +6,10 @@
 #include <map>
 #include <random>
 #include <set>
+#include <thread>
 #include <tuple>
 
+#include "core/error.h"
 #include "layers/matryoshka_layers.h"
 
 namespace matryoshka {
@@ -99,6 +101,37 @@ TEST(MatryoshkaLayers, SeveralSurfacesShareOneVisitPerCell) {
   for (const auto& v : order) mask[v.x] = v.surfaces;
   EXPECT_EQ(mask[1], (1u << 0) | (1u << 3));
   EXPECT_EQ(mask[0], 1u << 3);
+}
+
+// Cells inserted from two threads through slots (as a threaded query's per-thread sink does)
+// give the same structure as one thread inserting them all: every plane's keys and the traversal.
+TEST(MatryoshkaLayers, SlotInsertsFromSeveralThreadsEqualOneThread) {
+  const Dims cells{23, 17, 12};
+  std::mt19937 rng(9);
+  std::vector<ActiveCell> all;
+  for (int i = 0; i < 20000; ++i)
+    all.push_back({uint32_t(rng() % cells[0]), uint32_t(rng() % cells[1]), uint32_t(rng() % cells[2])});
+  MatryoshkaLayers one(cells), slotted(cells);
+  one.insert(all, 0);
+  one.insert(std::span<const ActiveCell>(all).first(5000), 3);
+  one.finish();
+  slotted.prepare_slots(3);
+  std::thread a([&] { slotted.insert(std::span<const ActiveCell>(all).subspan(0, 7000), 0, 1); });
+  std::thread b([&] { slotted.insert(std::span<const ActiveCell>(all).subspan(7000), 0, 2); });
+  slotted.insert(std::span<const ActiveCell>(all).first(5000), 3, 0);
+  a.join();
+  b.join();
+  EXPECT_THROW(slotted.insert(std::span<const ActiveCell>(all).first(1), 0, 3), Error);  // not prepared
+  slotted.finish();
+  EXPECT_EQ(slotted.entries(), one.entries());
+  for (uint64_t l = 0; l < one.layer_count(); ++l)
+    for (int p = 0; p < 6; ++p) ASSERT_EQ(slotted.plane_size(l, p), one.plane_size(l, p)) << l << " " << p;
+  for (Vec3 d : {Vec3{1, 0.3, -0.2}, Vec3{-0.5, 1, 0.7}}) {
+    const auto x = order_of(one, d), y = order_of(slotted, d);
+    ASSERT_EQ(x.size(), y.size());
+    for (size_t i = 0; i < x.size(); ++i)
+      ASSERT_TRUE(x[i].x == y[i].x && x[i].y == y[i].y && x[i].z == y[i].z && x[i].surfaces == y[i].surfaces) << i;
+  }
 }
 
 TEST(MatryoshkaLayers, CostAtMostSixteenBytesPerActiveCell) {

@@ -7,6 +7,7 @@
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
+#include <string>
 
 #include "core/error.h"
 
@@ -63,9 +64,32 @@ void MatryoshkaLayers::insert(std::span<const ActiveCell> cells, uint32_t surfac
   for (const ActiveCell& c : cells) insert(c, surface);
 }
 
+void MatryoshkaLayers::prepare_slots(uint32_t slots) {
+  if (slots > 1 && slot_planes_.size() < slots - 1) slot_planes_.resize(slots - 1);
+  for (auto& s : slot_planes_)
+    if (s.size() != planes_.size()) s.resize(planes_.size());
+  finished_ = false;
+}
+
+void MatryoshkaLayers::insert(std::span<const ActiveCell> cells, uint32_t surface, uint32_t slot) {
+  if (surface >= kMaxSurfaces) throw Error("at most 32 isosurfaces per scene");
+  if (slot > 0 && (slot > slot_planes_.size() || slot_planes_[slot - 1].size() != planes_.size()))
+    throw Error("MatryoshkaLayers: insert into slot " + std::to_string(slot) + " without prepare_slots");
+  auto& planes = slot == 0 ? planes_ : slot_planes_[slot - 1];
+  for (const ActiveCell& c : cells) {
+    const uint64_t l = layer_of(c, cells_);
+    const int plane = plane_of(c, cells_, l);
+    planes[l * 6 + plane].push_back(key(c, plane, surface));
+  }
+}
+
 void MatryoshkaLayers::finish() {
   tbb::parallel_for(size_t(0), planes_.size(), [&](size_t i) {
     auto& p = planes_[i];
+    for (auto& slot : slot_planes_) {
+      p.insert(p.end(), slot[i].begin(), slot[i].end());
+      std::vector<uint64_t>().swap(slot[i]);
+    }
     std::sort(p.begin(), p.end());
     p.erase(std::unique(p.begin(), p.end()), p.end());
     p.shrink_to_fit();

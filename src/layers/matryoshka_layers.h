@@ -45,6 +45,12 @@ class MatryoshkaLayers {
   // O(1): appends the cell to its plane's list.
   void insert(const ActiveCell& cell, uint32_t surface);
   void insert(std::span<const ActiveCell> cells, uint32_t surface);
+  // Inserting from several threads at once (a query's threads, IntervalTree::query_per_thread):
+  // after prepare_slots(n), insert(cells, surface, slot) with slot < n may run concurrently for
+  // different slots (slot 0 is the plain insert's storage). finish() merges the slots; the result
+  // is the same as inserting every cell through one thread.
+  void prepare_slots(uint32_t slots);
+  void insert(std::span<const ActiveCell> cells, uint32_t surface, uint32_t slot);
   // Sorts every plane for in-plane front-to-back order (done once per isovalue change, in parallel).
   void finish();
 
@@ -78,6 +84,7 @@ class MatryoshkaLayers {
   Dims cells_;
   uint64_t layers_ = 0;
   std::vector<std::vector<uint64_t>> planes_;  // layer * 6 + plane
+  std::vector<std::vector<std::vector<uint64_t>>> slot_planes_;  // slots 1.. of prepare_slots, merged by finish()
   std::vector<CellBox> inner_boxes_;           // per layer l: the box of layers l and inward
   std::vector<uint64_t> inner_entries_;        // per layer l: entries of layers l and inward
   bool finished_ = false;
