@@ -430,13 +430,23 @@ TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
     QueryStats one;
     const auto expected = collect_tree(tree, volume, q, &one);
     ASSERT_GT(expected.size(), 1000u);
-    auto threads_used = [&](const QueryOptions& o, QueryStats* stats) {
+    // The threads that called the sink: query()'s one sink only ever on this thread, whatever
+    // the threads that read the tree; query_per_thread's from each of those.
+    auto threads_used = [&](const QueryOptions& o, QueryStats* stats, bool per_thread = false) {
       std::mutex m;
       std::set<std::thread::id> ids;
-      const QueryStats s = tree.query(volume, q, [&](std::span<const ActiveCell>) {
-        std::lock_guard<std::mutex> hold(m);
-        ids.insert(std::this_thread::get_id());
-      }, o);
+      QueryStats s;
+      if (per_thread) {
+        s = tree.query_per_thread(volume, q, [&](std::span<const ActiveCell>, uint32_t) {
+          std::lock_guard<std::mutex> hold(m);
+          ids.insert(std::this_thread::get_id());
+        }, o);
+      } else {
+        s = tree.query(volume, q, [&](std::span<const ActiveCell>) {
+          std::lock_guard<std::mutex> hold(m);
+          ids.insert(std::this_thread::get_id());
+        }, o);
+      }
       if (stats) *stats = s;
       return ids;
     };
@@ -453,7 +463,9 @@ TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
       ThreadLimit limit(2);
       EXPECT_LE(query_thread_slots(split), 2u);
       QueryStats s;
-      EXPECT_LE(threads_used(split, &s).size(), 2u);
+      EXPECT_LE(threads_used(split, &s, true).size(), 2u);
+      EXPECT_EQ(s.active_cells, one.active_cells);
+      EXPECT_EQ(threads_used(split, &s), std::set<std::thread::id>{std::this_thread::get_id()});
       EXPECT_EQ(s.active_cells, one.active_cells);
       EXPECT_EQ(s.cells_tested, one.cells_tested);
       EXPECT_EQ(s.entries, one.entries);

@@ -4,15 +4,17 @@
 // (mixed buckets, float codes on the boundary) and the cells of groups are tested against voxels.
 #include "tree/interval_tree.h"
 
-#include <bit>
 #include <atomic>
+#include <bit>
 #include <chrono>
-#include <exception>
+#include <condition_variable>
 #include <cstdio>
 #include <cstring>
+#include <exception>
 #include <fstream>
 #include <limits>
 #include <mutex>
+#include <optional>
 #include <type_traits>
 #include <vector>
 
@@ -222,6 +224,66 @@ class BatchLease {
   std::unique_ptr<Buffer> own_;
 };
 
+// Several threads and one sink (IntervalTree::query): the helpers' full batches are copied here
+// and the calling thread alone calls the sink with them, between its own pieces. A sink that does
+// real work (the renderer's layer insertion costs more per cell than the query) then runs on one
+// core with its data in that core's cache, and no thread waits on a lock held through a sink
+// call. A helper waits only when kMaxQueued batches are queued; memory stays bounded.
+class BatchMailbox {
+ public:
+  static constexpr size_t kMaxQueued = 8;
+  // Helper side. After stop() (the caller met an error) batches are dropped.
+  void post(std::span<const ActiveCell> cells) {
+    std::vector<ActiveCell> copy(cells.begin(), cells.end());
+    std::unique_lock<std::mutex> hold(mutex_);
+    changed_.wait(hold, [&] { return queue_.size() < kMaxQueued || stopped_; });
+    if (stopped_) return;
+    queue_.push_back(std::move(copy));
+    queued_.store(true, std::memory_order_relaxed);
+    changed_.notify_all();
+  }
+  void enter() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    ++active_;
+  }
+  void leave() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    --active_;
+    changed_.notify_all();
+  }
+  // Caller side: delivers what is queued (`wait_for_helpers`: until every helper that entered
+  // has left and nothing is queued).
+  void drain(const ActiveCellSink& sink, bool wait_for_helpers) {
+    for (;;) {
+      std::vector<std::vector<ActiveCell>> got;
+      {
+        std::unique_lock<std::mutex> hold(mutex_);
+        if (wait_for_helpers) changed_.wait(hold, [&] { return !queue_.empty() || active_ == 0; });
+        if (queue_.empty()) return;
+        got.swap(queue_);
+        queued_.store(false, std::memory_order_relaxed);
+      }
+      changed_.notify_all();
+      for (const std::vector<ActiveCell>& b : got) sink(std::span<const ActiveCell>(b.data(), b.size()));
+      if (!wait_for_helpers) return;
+    }
+  }
+  bool queued() const { return queued_.load(std::memory_order_relaxed); }
+  void stop() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    stopped_ = true;
+    changed_.notify_all();
+  }
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::vector<std::vector<ActiveCell>> queue_;
+  std::atomic<bool> queued_{false};
+  int active_ = 0;
+  bool stopped_ = false;
+};
+
 // One query's state: the tree, the volume, the isovalue, the output batch. With several threads
 // each has its own (brick views, batch) and they share the descent's pieces.
 class TreeQuery {
@@ -246,10 +308,11 @@ class TreeQuery {
     orders_[1] = base + header_.sections[kSectionHighOrders].offset;
   }
 
-  // Where batches go: `sink` (under `lock` when several threads share it) or `slot_sink` with
-  // this thread's slot.
-  void deliver_to(const ActiveCellSink* sink, const ActiveCellSlotSink* slot_sink, uint32_t slot, std::mutex* lock) {
-    sink_ = sink, slot_sink_ = slot_sink, slot_ = slot, lock_ = lock;
+  // Where batches go: `slot_sink` with this thread's slot, else to `post_to` (a helper of a
+  // query with one sink), else to `sink`, after which the helpers' batches in `drain` follow.
+  void deliver_to(const ActiveCellSink* sink, const ActiveCellSlotSink* slot_sink, uint32_t slot,
+                  BatchMailbox* post_to, BatchMailbox* drain) {
+    sink_ = sink, slot_sink_ = slot_sink, slot_ = slot, post_to_ = post_to, drain_ = drain;
   }
 
   // list 0 = low (case A), 1 = high (case B), 2 = whole node (case C, through the low list),
@@ -271,12 +334,9 @@ class TreeQuery {
 
  private:
   static constexpr size_t kBatch = 4096;
-  // A thread that finds the shared sink busy goes on filling a batch after the full one, up to
-  // this many cells, rather than wait for the lock; both go to the sink in one call.
-  static constexpr size_t kMaxBatch = 8 * kBatch;
   void emit(uint32_t x, uint32_t y, uint32_t z) {
     batch_[batch_size_++] = {x, y, z};
-    if (batch_size_ == kBatch) batch_full();
+    if (batch_size_ == kBatch) flush();
   }
   // The cells k (bit k of `mask`, k = dx + 2 dy + 4 dz) of the group whose first cell is `first`
   // = (x, y, z, 0), in ascending k. Branch-free: every one of the 8 cells is stored, as 16 bytes,
@@ -285,14 +345,14 @@ class TreeQuery {
   __attribute__((always_inline)) void emit_group(__m128i first, uint32_t mask) {
     alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
                                                                 {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
-    if (batch_size_ > kBatch - 8) batch_full();
+    if (batch_size_ > kBatch - 8) flush();
     uint8_t* const out = reinterpret_cast<uint8_t*>(batch_ + batch_size_);
     const uint8_t* at = kGroupEmitOffsets[mask].data();
     for (int c = 0; c < 8; ++c)
       _mm_storeu_si128(reinterpret_cast<__m128i*>(out + at[c]),
                        _mm_add_epi32(first, _mm_load_si128(reinterpret_cast<const __m128i*>(kCellOffsets[c]))));
     batch_size_ += size_t(std::popcount(mask));
-    if (batch_size_ == kBatch) batch_full();
+    if (batch_size_ == kBatch) flush();
   }
   // [mask][k]: sizeof(ActiveCell) times the number of set bits of `mask` below bit k.
   static constexpr auto kGroupEmitOffsets = [] {
@@ -301,40 +361,20 @@ class TreeQuery {
       for (uint32_t k = 0; k < 8; ++k) t[m][k] = uint8_t(sizeof(ActiveCell) * std::popcount(m & ((1u << k) - 1)));
     return t;
   }();
-  // Hands the batch over; a shared sink is waited for.
-  void flush() {
-    if (!batch_size_ && !pending_) return;
-    if (lock_) {
-      std::lock_guard<std::mutex> hold(*lock_);
-      deliver();
+  // Hands the batch over (see deliver_to).
+  __attribute__((noinline)) void flush() {
+    if (!batch_size_) return;
+    const std::span<const ActiveCell> cells(batch_, batch_size_);
+    stats_.active_cells += batch_size_;
+    batch_size_ = 0;
+    if (slot_sink_) {
+      (*slot_sink_)(cells, slot_);
+    } else if (post_to_) {
+      post_to_->post(cells);
     } else {
-      deliver();
+      (*sink_)(cells);
+      if (drain_ && drain_->queued()) drain_->drain(*sink_, false);
     }
-  }
-  // The batch is full: a shared sink that another thread holds is not waited for while the batch
-  // may still grow.
-  __attribute__((noinline)) void batch_full() {
-    if (lock_ && pending_ + kBatch < kMaxBatch) {
-      if (!lock_->try_lock()) {
-        pending_ += batch_size_;
-        base_ = lease_.reserve(pending_ + kBatch);
-        batch_ = base_ + pending_;
-        batch_size_ = 0;
-        return;
-      }
-      std::lock_guard<std::mutex> hold(*lock_, std::adopt_lock);
-      deliver();
-      return;
-    }
-    flush();
-  }
-  void deliver() {
-    const std::span<const ActiveCell> cells(base_, pending_ + batch_size_);
-    stats_.active_cells += cells.size();
-    batch_ = base_;
-    batch_size_ = pending_ = 0;
-    if (slot_sink_) (*slot_sink_)(cells, slot_);
-    else (*sink_)(cells);
   }
   uint64_t ref(int list, uint64_t index) const {
     uint64_t v;
@@ -369,7 +409,8 @@ class TreeQuery {
   const ActiveCellSink* sink_ = nullptr;
   const ActiveCellSlotSink* slot_sink_ = nullptr;
   uint32_t slot_ = 0;
-  std::mutex* lock_ = nullptr;
+  BatchMailbox* post_to_ = nullptr;
+  BatchMailbox* drain_ = nullptr;
   bool walk_u8_orders_ = false;
   std::array<uint8_t, 3> bits_;
   uint32_t record_edge_ = 1;  // cells per record edge
@@ -383,11 +424,8 @@ class TreeQuery {
   }
 
   BatchLease lease_;
-  // The cells not yet delivered are base_[0, pending_ + batch_size_): pending_ of batches that
-  // found the shared sink busy, then the batch being filled, batch_ = base_ + pending_.
-  ActiveCell* base_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
-  ActiveCell* batch_ = base_;
-  size_t batch_size_ = 0, pending_ = 0;
+  ActiveCell* batch_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
+  size_t batch_size_ = 0;
   QueryStats stats_;
   std::vector<WorkRange> work_;
 };
@@ -426,7 +464,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
           out[j] = {uint32_t(x), uint32_t(y), uint32_t(z)};
         }
         batch_size_ += n, i += n;
-        if (batch_size_ == kBatch) batch_full();
+        if (batch_size_ == kBatch) flush();
       }
       return;
     }
@@ -966,7 +1004,7 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
   // threads and enough work, cut into pieces of about equal work that the threads take in turn
   // (an atomic counter) while this thread starts on them at once, so a worker that wakes late
   // takes less and a small query loses nothing. Each thread has its own query state (brick views,
-  // output batch).
+  // output batch); with one sink only this thread calls it.
   TreeQuery main(*this, volume, isovalue, options);
   main.plan();
   const uint32_t helpers = helper_threads(options);
@@ -978,7 +1016,7 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
     return stats;
   };
   if (helpers == 0 || (options.split_records == 0 && total < kSerialWorkUnits)) {
-    main.deliver_to(sink, slot_sink, 0, nullptr);
+    main.deliver_to(sink, slot_sink, 0, nullptr, nullptr);
     dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
       for (const TreeQuery::WorkRange& w : main.work()) main.execute<decltype(tag)>(w);
     });
@@ -995,15 +1033,21 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
     }
   }
   std::atomic<size_t> next{0};
-  std::mutex lock;
   std::vector<QueryStats> helper_stats(helpers);
+  // With one sink the helpers' batches go through the mailbox to this thread (BatchMailbox);
+  // a sink per thread is called by each thread itself.
+  std::optional<BatchMailbox> mailbox;
+  if (sink) mailbox.emplace();
+  BatchMailbox* const box = mailbox ? &*mailbox : nullptr;
   // Takes pieces until none is left; stops everyone on an error (a corrupt reference, a sink
   // that throws), which tbb hands to the wait below.
-  auto take_pieces = [&](TreeQuery& q) {
+  auto take_pieces = [&](TreeQuery& q, bool caller) {
     try {
       dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
-        for (size_t i; (i = next.fetch_add(1, std::memory_order_relaxed)) < pieces.size();)
+        for (size_t i; (i = next.fetch_add(1, std::memory_order_relaxed)) < pieces.size();) {
           q.execute<decltype(tag)>(pieces[i]);
+          if (caller && box && box->queued()) box->drain(*sink, false);
+        }
       });
       q.finish();
     } catch (...) {
@@ -1011,23 +1055,35 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
       throw;
     }
   };
-  std::mutex* const shared_lock = sink ? &lock : nullptr;
   tbb::task_group group;
   const uint32_t spawned = uint32_t(std::min<size_t>(helpers, pieces.size() - 1));
   for (uint32_t h = 0; h < spawned; ++h)
     group.run([&, h] {
+      // Entered before taking a piece: the caller waits for the batches of every helper that took one.
+      struct Entered {
+        BatchMailbox* box;
+        explicit Entered(BatchMailbox* b) : box(b) {
+          if (box) box->enter();
+        }
+        ~Entered() {
+          if (box) box->leave();
+        }
+      } entered(box);
       if (next.load(std::memory_order_relaxed) >= pieces.size()) return;  // all taken already
       TreeQuery q(*this, volume, isovalue, options);
-      q.deliver_to(sink, slot_sink, h + 1, shared_lock);
-      take_pieces(q);
+      q.deliver_to(nullptr, slot_sink, h + 1, box, nullptr);
+      take_pieces(q, false);
       helper_stats[h] = q.stats();
     });
-  main.deliver_to(sink, slot_sink, 0, shared_lock);
+  main.deliver_to(sink, slot_sink, 0, nullptr, box);
   std::exception_ptr error;
   try {
-    take_pieces(main);
+    take_pieces(main, true);
+    if (box) box->drain(*sink, true);
   } catch (...) {
     error = std::current_exception();
+    next.store(pieces.size(), std::memory_order_relaxed);
+    if (box) box->stop();  // helpers waiting to post go on (and drop their cells)
   }
   try {
     group.wait();
