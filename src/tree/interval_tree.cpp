@@ -214,6 +214,7 @@ class BatchLease {
     if (buffer_->cells.size() < cells + 1) buffer_->cells.resize(cells + 1);
     return buffer_->cells.data();
   }
+  std::vector<ActiveCell>& cells() { return buffer_->cells; }
 
  private:
   struct Buffer {
@@ -224,21 +225,27 @@ class BatchLease {
   std::unique_ptr<Buffer> own_;
 };
 
-// Several threads and one sink (IntervalTree::query): the helpers' full batches are copied here
+// Several threads and one sink (IntervalTree::query): the helpers' full batches are handed here
 // and the calling thread alone calls the sink with them, between its own pieces. A sink that does
 // real work (the renderer's layer insertion costs more per cell than the query) then runs on one
 // core with its data in that core's cache, and no thread waits on a lock held through a sink
 // call. A helper waits only when kMaxQueued batches are queued; memory stays bounded.
+// Batches are not copied: a helper's buffer is swapped for a spare, and buffers are kept for
+// later queries (a fresh one costs page faults, ~25 us per 4 KiB page on this VM).
 class BatchMailbox {
  public:
-  static constexpr size_t kMaxQueued = 8;
-  // Helper side. After stop() (the caller met an error) batches are dropped.
-  void post(std::span<const ActiveCell> cells) {
-    std::vector<ActiveCell> copy(cells.begin(), cells.end());
+  static constexpr size_t kMaxQueued = 8, kMaxSpares = 32;
+  ~BatchMailbox() {
+    for (Batch& b : queue_) keep_spare(std::move(b.cells));
+  }
+  // Helper side: the first `n` cells of `cells` are delivered; `cells` comes back as a spare
+  // buffer (maybe empty). After stop() (the caller met an error) batches are dropped.
+  void post(std::vector<ActiveCell>& cells, size_t n) {
     std::unique_lock<std::mutex> hold(mutex_);
     changed_.wait(hold, [&] { return queue_.size() < kMaxQueued || stopped_; });
     if (stopped_) return;
-    queue_.push_back(std::move(copy));
+    queue_.push_back({std::move(cells), n});
+    cells = take_spare();
     queued_.store(true, std::memory_order_relaxed);
     changed_.notify_all();
   }
@@ -255,7 +262,14 @@ class BatchMailbox {
   // has left and nothing is queued).
   void drain(const ActiveCellSink& sink, bool wait_for_helpers) {
     for (;;) {
-      std::vector<std::vector<ActiveCell>> got;
+      // The helpers' last pieces take microseconds, waking from the condition variable tens of
+      // them on this VM: spin a while first.
+      if (wait_for_helpers) {
+        const auto until = std::chrono::steady_clock::now() + std::chrono::microseconds(500);
+        while (!queued() && active_.load(std::memory_order_relaxed) > 0 && std::chrono::steady_clock::now() < until)
+          for (int k = 0; k < 32; ++k) _mm_pause();
+      }
+      std::vector<Batch> got;
       {
         std::unique_lock<std::mutex> hold(mutex_);
         if (wait_for_helpers) changed_.wait(hold, [&] { return !queue_.empty() || active_ == 0; });
@@ -264,7 +278,10 @@ class BatchMailbox {
         queued_.store(false, std::memory_order_relaxed);
       }
       changed_.notify_all();
-      for (const std::vector<ActiveCell>& b : got) sink(std::span<const ActiveCell>(b.data(), b.size()));
+      for (Batch& b : got) {
+        sink(std::span<const ActiveCell>(b.cells.data(), b.n));
+        keep_spare(std::move(b.cells));
+      }
       if (!wait_for_helpers) return;
     }
   }
@@ -275,12 +292,30 @@ class BatchMailbox {
     changed_.notify_all();
   }
 
+  static std::vector<ActiveCell> take_spare() {
+    std::lock_guard<std::mutex> hold(spares_mutex_);
+    if (spares_.empty()) return {};
+    std::vector<ActiveCell> b = std::move(spares_.back());
+    spares_.pop_back();
+    return b;
+  }
+  static void keep_spare(std::vector<ActiveCell>&& b) {
+    std::lock_guard<std::mutex> hold(spares_mutex_);
+    if (spares_.size() < kMaxSpares) spares_.push_back(std::move(b));
+  }
+
  private:
+  struct Batch {
+    std::vector<ActiveCell> cells;
+    size_t n;
+  };
+  static inline std::mutex spares_mutex_;
+  static inline std::vector<std::vector<ActiveCell>> spares_;
   std::mutex mutex_;
   std::condition_variable changed_;
-  std::vector<std::vector<ActiveCell>> queue_;
+  std::vector<Batch> queue_;
   std::atomic<bool> queued_{false};
-  int active_ = 0;
+  std::atomic<int> active_{0};  // changed under mutex_, read without it to spin
   bool stopped_ = false;
 };
 
@@ -370,7 +405,8 @@ class TreeQuery {
     if (slot_sink_) {
       (*slot_sink_)(cells, slot_);
     } else if (post_to_) {
-      post_to_->post(cells);
+      post_to_->post(lease_.cells(), cells.size());
+      batch_ = lease_.reserve(kBatch);
     } else {
       (*sink_)(cells);
       if (drain_ && drain_->queued()) drain_->drain(*sink_, false);
