@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -430,11 +432,14 @@ TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
     QueryStats one;
     const auto expected = collect_tree(tree, volume, q, &one);
     ASSERT_GT(expected.size(), 1000u);
-    // The threads that called the sink: query()'s one sink only ever on this thread, whatever
-    // the threads that read the tree; query_per_thread's from each of those.
-    auto threads_used = [&](const QueryOptions& o, QueryStats* stats, bool per_thread = false) {
+    // The threads that called the sink. query()'s one sink: never two calls at once, and a
+    // costly one (`ns_per_cell` of busy work a cell) only on this thread; query_per_thread's from
+    // each thread that read the tree.
+    auto threads_used = [&](const QueryOptions& o, QueryStats* stats, bool per_thread = false, int ns_per_cell = 0) {
       std::mutex m;
       std::set<std::thread::id> ids;
+      std::atomic<int> inside{0};
+      std::atomic<bool> overlap{false};
       QueryStats s;
       if (per_thread) {
         s = tree.query_per_thread(volume, q, [&](std::span<const ActiveCell>, uint32_t) {
@@ -442,11 +447,19 @@ TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
           ids.insert(std::this_thread::get_id());
         }, o);
       } else {
-        s = tree.query(volume, q, [&](std::span<const ActiveCell>) {
-          std::lock_guard<std::mutex> hold(m);
-          ids.insert(std::this_thread::get_id());
+        s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
+          if (inside.fetch_add(1) != 0) overlap = true;
+          {
+            std::lock_guard<std::mutex> hold(m);
+            ids.insert(std::this_thread::get_id());
+          }
+          const auto until = std::chrono::steady_clock::now() + std::chrono::nanoseconds(ns_per_cell * cells.size());
+          while (std::chrono::steady_clock::now() < until) {
+          }
+          inside.fetch_sub(1);
         }, o);
       }
+      EXPECT_FALSE(overlap);
       if (stats) *stats = s;
       return ids;
     };
@@ -465,7 +478,9 @@ TEST(IntervalTree, ThreadedQueriesHonourLimitsAndErrors) {
       QueryStats s;
       EXPECT_LE(threads_used(split, &s, true).size(), 2u);
       EXPECT_EQ(s.active_cells, one.active_cells);
-      EXPECT_EQ(threads_used(split, &s), std::set<std::thread::id>{std::this_thread::get_id()});
+      EXPECT_LE(threads_used(split, &s).size(), 2u);
+      EXPECT_EQ(s.active_cells, one.active_cells);
+      EXPECT_EQ(threads_used(split, &s, false, 50), std::set<std::thread::id>{std::this_thread::get_id()});
       EXPECT_EQ(s.active_cells, one.active_cells);
       EXPECT_EQ(s.cells_tested, one.cells_tested);
       EXPECT_EQ(s.entries, one.entries);

@@ -225,16 +225,34 @@ class BatchLease {
   std::unique_ptr<Buffer> own_;
 };
 
-// Several threads and one sink (IntervalTree::query): the helpers' full batches are handed here
-// and the calling thread alone calls the sink with them, between its own pieces. A sink that does
-// real work (the renderer's layer insertion costs more per cell than the query) then runs on one
-// core with its data in that core's cache, and no thread waits on a lock held through a sink
-// call. A helper waits only when kMaxQueued batches are queued; memory stays bounded.
-// Batches are not copied: a helper's buffer is swapped for a spare, and buffers are kept for
-// later queries (a fresh one costs page faults, ~25 us per 4 KiB page on this VM).
+// Several threads and one sink (IntervalTree::query), called by one thread at a time. Where it
+// is called is chosen by what it costs, timed as it runs:
+// - a cheap sink (a checksum, a copy: under kCheapPicoseconds a cell) is called by the thread
+//   that filled the batch, if no other is in it: the cells are read where they were written
+//   (reading another core's batch costs about 1 ns a cell here, more than such a sink);
+// - a costly one (the renderer's layer insertion, 10+ ns a cell) gets the helpers' batches
+//   handed here and is called by the calling thread alone, between its own pieces, so its own
+//   data stays in one core's cache; a helper waits only when kMaxQueued batches are queued.
+// Handed batches are not copied: a helper's buffer is swapped for a spare, and buffers are kept
+// for later queries (a fresh one costs page faults, ~25 us per 4 KiB page on this VM).
 class BatchMailbox {
  public:
   static constexpr size_t kMaxQueued = 8, kMaxSpares = 32;
+  static constexpr uint64_t kCheapPicoseconds = 2500;
+  explicit BatchMailbox(const ActiveCellSink& sink) : sink_(sink) {}
+  // Any thread: the sink, once no other thread is in it.
+  void call(std::span<const ActiveCell> cells) {
+    std::lock_guard<std::mutex> hold(sink_mutex_);
+    timed_call(cells);
+  }
+  // A helper: calls a cheap sink if no other thread is in it; false when the batch must be posted.
+  bool call_if_cheap(std::span<const ActiveCell> cells) {
+    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds || !sink_mutex_.try_lock())
+      return false;
+    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
+    timed_call(cells);
+    return true;
+  }
   ~BatchMailbox() {
     for (Batch& b : queue_) keep_spare(std::move(b.cells));
   }
@@ -260,7 +278,7 @@ class BatchMailbox {
   }
   // Caller side: delivers what is queued (`wait_for_helpers`: until every helper that entered
   // has left and nothing is queued).
-  void drain(const ActiveCellSink& sink, bool wait_for_helpers) {
+  void drain(bool wait_for_helpers) {
     for (;;) {
       // The helpers' last pieces take microseconds, waking from the condition variable tens of
       // them on this VM: spin a while first.
@@ -279,7 +297,7 @@ class BatchMailbox {
       }
       changed_.notify_all();
       for (Batch& b : got) {
-        sink(std::span<const ActiveCell>(b.cells.data(), b.n));
+        call(std::span<const ActiveCell>(b.cells.data(), b.n));
         keep_spare(std::move(b.cells));
       }
       if (!wait_for_helpers) return;
@@ -309,6 +327,18 @@ class BatchMailbox {
     std::vector<ActiveCell> cells;
     size_t n;
   };
+  void timed_call(std::span<const ActiveCell> cells) {  // under sink_mutex_
+    const auto start = std::chrono::steady_clock::now();
+    sink_(cells);
+    const uint64_t ps = uint64_t(std::chrono::duration<double, std::pico>(std::chrono::steady_clock::now() - start).count()) /
+                        std::max<size_t>(1, cells.size());
+    const uint64_t before = picoseconds_per_cell_.load(std::memory_order_relaxed);
+    picoseconds_per_cell_.store(before == kUnknown ? ps : (3 * before + ps) / 4, std::memory_order_relaxed);
+  }
+  static constexpr uint64_t kUnknown = ~0ull;  // costly until timed
+  const ActiveCellSink& sink_;
+  std::mutex sink_mutex_;
+  std::atomic<uint64_t> picoseconds_per_cell_{kUnknown};
   static inline std::mutex spares_mutex_;
   static inline std::vector<std::vector<ActiveCell>> spares_;
   std::mutex mutex_;
@@ -405,11 +435,14 @@ class TreeQuery {
     if (slot_sink_) {
       (*slot_sink_)(cells, slot_);
     } else if (post_to_) {
+      if (post_to_->call_if_cheap(cells)) return;
       post_to_->post(lease_.cells(), cells.size());
       batch_ = lease_.reserve(kBatch);
+    } else if (drain_) {
+      drain_->call(cells);
+      if (drain_->queued()) drain_->drain(false);
     } else {
       (*sink_)(cells);
-      if (drain_ && drain_->queued()) drain_->drain(*sink_, false);
     }
   }
   uint64_t ref(int list, uint64_t index) const {
@@ -1040,7 +1073,7 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
   // threads and enough work, cut into pieces of about equal work that the threads take in turn
   // (an atomic counter) while this thread starts on them at once, so a worker that wakes late
   // takes less and a small query loses nothing. Each thread has its own query state (brick views,
-  // output batch); with one sink only this thread calls it.
+  // output batch).
   TreeQuery main(*this, volume, isovalue, options);
   main.plan();
   const uint32_t helpers = helper_threads(options);
@@ -1070,10 +1103,9 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
   }
   std::atomic<size_t> next{0};
   std::vector<QueryStats> helper_stats(helpers);
-  // With one sink the helpers' batches go through the mailbox to this thread (BatchMailbox);
-  // a sink per thread is called by each thread itself.
+  // One sink: called through the mailbox (BatchMailbox); a sink per thread: by each thread itself.
   std::optional<BatchMailbox> mailbox;
-  if (sink) mailbox.emplace();
+  if (sink) mailbox.emplace(*sink);
   BatchMailbox* const box = mailbox ? &*mailbox : nullptr;
   // Takes pieces until none is left; stops everyone on an error (a corrupt reference, a sink
   // that throws), which tbb hands to the wait below.
@@ -1082,7 +1114,7 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
       dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
         for (size_t i; (i = next.fetch_add(1, std::memory_order_relaxed)) < pieces.size();) {
           q.execute<decltype(tag)>(pieces[i]);
-          if (caller && box && box->queued()) box->drain(*sink, false);
+          if (caller && box && box->queued()) box->drain(false);
         }
       });
       q.finish();
@@ -1115,7 +1147,7 @@ QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const 
   std::exception_ptr error;
   try {
     take_pieces(main, true);
-    if (box) box->drain(*sink, true);
+    if (box) box->drain(true);
   } catch (...) {
     error = std::current_exception();
     next.store(pieces.size(), std::memory_order_relaxed);

@@ -29,10 +29,11 @@ struct QueryStats {
 
 struct QueryOptions {
   // 1: this thread only. 0: as many threads as TBB may use here (honouring a ThreadLimit).
-  // N > 1: at most N. With several threads query() still calls its sink on the calling thread
-  // only (the other threads hand their batches to it), but batches arrive in no fixed order; the
-  // set of cells is the same. A query too small to gain from a second thread (a few tens of
-  // microseconds of work) runs on the calling thread alone.
+  // N > 1: at most N. With several threads query() still calls its sink one thread at a time
+  // (a costly sink, over a few ns a cell, on the calling thread only: the others hand it their
+  // batches), but batches arrive in no fixed order; the set of cells is the same. A query too
+  // small to gain from a second thread (a few tens of microseconds of work) runs on the calling
+  // thread alone.
   int threads = 1;
   // With several threads: 0 shares the query out in pieces of about equal work, sized from the
   // query; N > 0 cuts it into pieces of at most N records and shares them out however small the
