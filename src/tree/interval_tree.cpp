@@ -228,8 +228,9 @@ class BatchLease {
 // Several threads and one sink (IntervalTree::query), called by one thread at a time. Where it
 // is called is chosen by what it costs, timed as it runs:
 // - a cheap sink (a checksum, a copy: under kCheapPicoseconds a cell) is called by the thread
-//   that filled the batch, if no other is in it: the cells are read where they were written
-//   (reading another core's batch costs about 1 ns a cell here, more than such a sink);
+//   that filled the batch, after any other thread's call: the cells are read where they were
+//   written (reading another core's batch costs about 1 ns a cell here, more than such a sink,
+//   and more than waiting for its call);
 // - a costly one (the renderer's layer insertion, 10+ ns a cell) gets the helpers' batches
 //   handed here and is called by the calling thread alone, between its own pieces, so its own
 //   data stays in one core's cache; a helper waits only when kMaxQueued batches are queued.
@@ -245,12 +246,10 @@ class BatchMailbox {
     std::lock_guard<std::mutex> hold(sink_mutex_);
     timed_call(cells);
   }
-  // A helper: calls a cheap sink if no other thread is in it; false when the batch must be posted.
+  // A helper: calls a cheap sink; false when the batch must be posted.
   bool call_if_cheap(std::span<const ActiveCell> cells) {
-    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds || !sink_mutex_.try_lock())
-      return false;
-    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
-    timed_call(cells);
+    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds) return false;
+    call(cells);
     return true;
   }
   ~BatchMailbox() {
