@@ -142,7 +142,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
             pick = i;
         if (pick != SIZE_MAX) {
           const double q = isovalues[pick];
-          // t = 0: 1 thread; 1: 2 threads, one sink (query: called on this thread only); 2: 2 threads,
+          // t = 0: 1 thread; 1: 2 threads, one sink (query: one thread at a time); 2: 2 threads,
           // a sink per thread (query_per_thread), its sums added after.
           double seconds[3] = {0, 0, 0};
           uint64_t sums[3] = {0, 0, 0}, counts[3] = {0, 0, 0};
@@ -215,7 +215,7 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
   std::printf("(queries single-threaded, every active cell delivered to the caller; medians of %d runs; "
               "\"tested/active\" counts cells whose corners were read per active cell delivered; \"time / normal\": total s over "
               "the normal tree's; \"2 threads, 1 iso\": one query's speed-up on 2 threads, for the isovalue with the fewest "
-              "active cells among those with >= 100 K, one sink (called on the calling thread only); \"2 thr, slot sink\": the same "
+              "active cells among those with >= 100 K, one sink (called by one thread at a time); \"2 thr, slot sink\": the same "
               "with a sink per thread, query_per_thread)\n",
               options.repeats);
   return report;

@@ -243,13 +243,15 @@ class BatchMailbox {
   explicit BatchMailbox(const ActiveCellSink& sink) : sink_(sink) {}
   // Any thread: the sink, once no other thread is in it.
   void call(std::span<const ActiveCell> cells) {
-    std::lock_guard<std::mutex> hold(sink_mutex_);
+    if (!spin_lock()) sink_mutex_.lock();
+    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
     timed_call(cells);
   }
   // A helper: calls a cheap sink; false when the batch must be posted.
   bool call_if_cheap(std::span<const ActiveCell> cells) {
-    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds) return false;
-    call(cells);
+    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds || !spin_lock()) return false;
+    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
+    timed_call(cells);
     return true;
   }
   ~BatchMailbox() {
@@ -326,6 +328,17 @@ class BatchMailbox {
     std::vector<ActiveCell> cells;
     size_t n;
   };
+  // The sink's lock, if it comes within about a cheap call's time (a thread that sleeps on a
+  // mutex takes tens of microseconds to wake here).
+  bool spin_lock() {
+    if (sink_mutex_.try_lock()) return true;
+    const auto until = std::chrono::steady_clock::now() + std::chrono::microseconds(20);
+    do {
+      for (int k = 0; k < 32; ++k) _mm_pause();
+      if (sink_mutex_.try_lock()) return true;
+    } while (std::chrono::steady_clock::now() < until);
+    return false;
+  }
   void timed_call(std::span<const ActiveCell> cells) {  // under sink_mutex_
     const auto start = std::chrono::steady_clock::now();
     sink_(cells);
