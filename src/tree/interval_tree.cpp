@@ -4,19 +4,23 @@
 // (mixed buckets, float codes on the boundary) and the cells of groups are tested against voxels.
 #include "tree/interval_tree.h"
 
+#include <atomic>
 #include <bit>
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <cstring>
+#include <exception>
 #include <fstream>
 #include <limits>
 #include <mutex>
+#include <optional>
 #include <type_traits>
 #include <vector>
 
-#include <tbb/enumerable_thread_specific.h>
-#include <tbb/parallel_for.h>
+#include <tbb/global_control.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 
 #include "core/byte_order.h"
 #include "core/checksum.h"
@@ -187,12 +191,182 @@ struct IsoTest {
   double value = 0;
 };
 
-// One query's state: the tree, the volume, the isovalue, the output batch.
+// A thread's output batch, kept for its next query: a query pays no allocation and no page
+// faults for it (a query of 100 K cells takes 0.2 ms). A query on a thread whose batch is in use
+// (a sink that queries again) gets a batch of its own.
+class BatchLease {
+ public:
+  BatchLease() {
+    thread_local Buffer kept;
+    if (kept.busy) {
+      own_ = std::make_unique<Buffer>();
+      buffer_ = own_.get();
+    } else {
+      buffer_ = &kept;
+    }
+    buffer_->busy = true;
+  }
+  ~BatchLease() { buffer_->busy = false; }
+  BatchLease(const BatchLease&) = delete;
+  BatchLease& operator=(const BatchLease&) = delete;
+  // Room for `cells` cells and one spare, keeping those stored.
+  ActiveCell* reserve(size_t cells) {
+    if (buffer_->cells.size() < cells + 1) buffer_->cells.resize(cells + 1);
+    return buffer_->cells.data();
+  }
+  std::vector<ActiveCell>& cells() { return buffer_->cells; }
+
+ private:
+  struct Buffer {
+    std::vector<ActiveCell> cells;
+    bool busy = false;
+  };
+  Buffer* buffer_;
+  std::unique_ptr<Buffer> own_;
+};
+
+// Several threads and one sink (IntervalTree::query), called by one thread at a time. Where it
+// is called is chosen by what it costs, timed as it runs:
+// - a cheap sink (a checksum, a copy: under kCheapPicoseconds a cell) is called by the thread
+//   that filled the batch, after any other thread's call: the cells are read where they were
+//   written (reading another core's batch costs about 1 ns a cell here, more than such a sink,
+//   and more than waiting for its call);
+// - a costly one (the renderer's layer insertion, 10+ ns a cell) gets the helpers' batches
+//   handed here and is called by the calling thread alone, between its own pieces, so its own
+//   data stays in one core's cache; a helper waits only when kMaxQueued batches are queued.
+// Handed batches are not copied: a helper's buffer is swapped for a spare, and buffers are kept
+// for later queries (a fresh one costs page faults, ~25 us per 4 KiB page on this VM).
+class BatchMailbox {
+ public:
+  static constexpr size_t kMaxQueued = 8, kMaxSpares = 32;
+  static constexpr uint64_t kCheapPicoseconds = 2500;
+  explicit BatchMailbox(const ActiveCellSink& sink) : sink_(sink) {}
+  // Any thread: the sink, once no other thread is in it.
+  void call(std::span<const ActiveCell> cells) {
+    if (!spin_lock()) sink_mutex_.lock();
+    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
+    timed_call(cells);
+  }
+  // A helper: calls a cheap sink; false when the batch must be posted.
+  bool call_if_cheap(std::span<const ActiveCell> cells) {
+    if (picoseconds_per_cell_.load(std::memory_order_relaxed) >= kCheapPicoseconds || !spin_lock()) return false;
+    std::lock_guard<std::mutex> hold(sink_mutex_, std::adopt_lock);
+    timed_call(cells);
+    return true;
+  }
+  ~BatchMailbox() {
+    for (Batch& b : queue_) keep_spare(std::move(b.cells));
+  }
+  // Helper side: the first `n` cells of `cells` are delivered; `cells` comes back as a spare
+  // buffer (maybe empty). After stop() (the caller met an error) batches are dropped.
+  void post(std::vector<ActiveCell>& cells, size_t n) {
+    std::unique_lock<std::mutex> hold(mutex_);
+    changed_.wait(hold, [&] { return queue_.size() < kMaxQueued || stopped_; });
+    if (stopped_) return;
+    queue_.push_back({std::move(cells), n});
+    cells = take_spare();
+    queued_.store(true, std::memory_order_relaxed);
+    changed_.notify_all();
+  }
+  void enter() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    ++active_;
+  }
+  void leave() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    --active_;
+    changed_.notify_all();
+  }
+  // Caller side: delivers what is queued (`wait_for_helpers`: until every helper that entered
+  // has left and nothing is queued).
+  void drain(bool wait_for_helpers) {
+    for (;;) {
+      // The helpers' last pieces take microseconds, waking from the condition variable tens of
+      // them on this VM: spin a while first.
+      if (wait_for_helpers) {
+        const auto until = std::chrono::steady_clock::now() + std::chrono::microseconds(500);
+        while (!queued() && active_.load(std::memory_order_relaxed) > 0 && std::chrono::steady_clock::now() < until)
+          for (int k = 0; k < 32; ++k) _mm_pause();
+      }
+      std::vector<Batch> got;
+      {
+        std::unique_lock<std::mutex> hold(mutex_);
+        if (wait_for_helpers) changed_.wait(hold, [&] { return !queue_.empty() || active_ == 0; });
+        if (queue_.empty()) return;
+        got.swap(queue_);
+        queued_.store(false, std::memory_order_relaxed);
+      }
+      changed_.notify_all();
+      for (Batch& b : got) {
+        call(std::span<const ActiveCell>(b.cells.data(), b.n));
+        keep_spare(std::move(b.cells));
+      }
+      if (!wait_for_helpers) return;
+    }
+  }
+  bool queued() const { return queued_.load(std::memory_order_relaxed); }
+  void stop() {
+    std::lock_guard<std::mutex> hold(mutex_);
+    stopped_ = true;
+    changed_.notify_all();
+  }
+
+  static std::vector<ActiveCell> take_spare() {
+    std::lock_guard<std::mutex> hold(spares_mutex_);
+    if (spares_.empty()) return {};
+    std::vector<ActiveCell> b = std::move(spares_.back());
+    spares_.pop_back();
+    return b;
+  }
+  static void keep_spare(std::vector<ActiveCell>&& b) {
+    std::lock_guard<std::mutex> hold(spares_mutex_);
+    if (spares_.size() < kMaxSpares) spares_.push_back(std::move(b));
+  }
+
+ private:
+  struct Batch {
+    std::vector<ActiveCell> cells;
+    size_t n;
+  };
+  // The sink's lock, if it comes within about a cheap call's time (a thread that sleeps on a
+  // mutex takes tens of microseconds to wake here).
+  bool spin_lock() {
+    if (sink_mutex_.try_lock()) return true;
+    const auto until = std::chrono::steady_clock::now() + std::chrono::microseconds(20);
+    do {
+      for (int k = 0; k < 32; ++k) _mm_pause();
+      if (sink_mutex_.try_lock()) return true;
+    } while (std::chrono::steady_clock::now() < until);
+    return false;
+  }
+  void timed_call(std::span<const ActiveCell> cells) {  // under sink_mutex_
+    const auto start = std::chrono::steady_clock::now();
+    sink_(cells);
+    const uint64_t ps = uint64_t(std::chrono::duration<double, std::pico>(std::chrono::steady_clock::now() - start).count()) /
+                        std::max<size_t>(1, cells.size());
+    const uint64_t before = picoseconds_per_cell_.load(std::memory_order_relaxed);
+    picoseconds_per_cell_.store(before == kUnknown ? ps : (3 * before + ps) / 4, std::memory_order_relaxed);
+  }
+  static constexpr uint64_t kUnknown = ~0ull;  // costly until timed
+  const ActiveCellSink& sink_;
+  std::mutex sink_mutex_;
+  std::atomic<uint64_t> picoseconds_per_cell_{kUnknown};
+  static inline std::mutex spares_mutex_;
+  static inline std::vector<std::vector<ActiveCell>> spares_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::vector<Batch> queue_;
+  std::atomic<bool> queued_{false};
+  std::atomic<int> active_{0};  // changed under mutex_, read without it to spin
+  bool stopped_ = false;
+};
+
+// One query's state: the tree, the volume, the isovalue, the output batch. With several threads
+// each has its own (brick views, batch) and they share the descent's pieces.
 class TreeQuery {
  public:
-  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const ActiveCellSink& sink,
-            const QueryOptions& options)
-      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), sink_(sink), walk_u8_orders_(options.walk_u8_orders) {
+  TreeQuery(const IntervalTree& tree, const Volume& volume, double q, const QueryOptions& options)
+      : tree_(tree), header_(tree.header_), accessor_(volume), q_(q), walk_u8_orders_(options.walk_u8_orders) {
     const TreeGeometry g = TreeGeometry::make(header_.dims, header_.variant, header_.metacell_edge);
     bits_ = g.bits;
     record_edge_ = g.record_edge;
@@ -211,8 +385,12 @@ class TreeQuery {
     orders_[1] = base + header_.sections[kSectionHighOrders].offset;
   }
 
-  template <typename T>
-  QueryStats run();
+  // Where batches go: `slot_sink` with this thread's slot, else to `post_to` (a helper of a
+  // query with one sink), else to `sink`, after which the helpers' batches in `drain` follow.
+  void deliver_to(const ActiveCellSink* sink, const ActiveCellSlotSink* slot_sink, uint32_t slot,
+                  BatchMailbox* post_to, BatchMailbox* drain) {
+    sink_ = sink, slot_sink_ = slot_sink, slot_ = slot, post_to_ = post_to, drain_ = drain;
+  }
 
   // list 0 = low (case A), 1 = high (case B), 2 = whole node (case C, through the low list),
   // 3 = constant groups (all cells active, untested).
@@ -223,6 +401,9 @@ class TreeQuery {
   };
   void plan();
   const std::vector<WorkRange>& work() const { return work_; }
+  // Time to read a range, in units of about one delivered cell of the normal tree's untested
+  // ranges (~2 ns): what the threads' shares are balanced on.
+  uint64_t work_units(const WorkRange& w) const;
   template <typename T>
   void execute(const WorkRange& w);
   void finish() { flush(); }
@@ -242,7 +423,7 @@ class TreeQuery {
     alignas(16) static constexpr uint32_t kCellOffsets[8][4] = {{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 1, 0, 0}, {1, 1, 0, 0},
                                                                 {0, 0, 1, 0}, {1, 0, 1, 0}, {0, 1, 1, 0}, {1, 1, 1, 0}};
     if (batch_size_ > kBatch - 8) flush();
-    uint8_t* const out = reinterpret_cast<uint8_t*>(batch_.data() + batch_size_);
+    uint8_t* const out = reinterpret_cast<uint8_t*>(batch_ + batch_size_);
     const uint8_t* at = kGroupEmitOffsets[mask].data();
     for (int c = 0; c < 8; ++c)
       _mm_storeu_si128(reinterpret_cast<__m128i*>(out + at[c]),
@@ -257,11 +438,23 @@ class TreeQuery {
       for (uint32_t k = 0; k < 8; ++k) t[m][k] = uint8_t(sizeof(ActiveCell) * std::popcount(m & ((1u << k) - 1)));
     return t;
   }();
-  void flush() {
-    if (batch_size_) {
-      stats_.active_cells += batch_size_;
-      sink_(std::span<const ActiveCell>(batch_.data(), batch_size_));
-      batch_size_ = 0;
+  // Hands the batch over (see deliver_to).
+  __attribute__((noinline)) void flush() {
+    if (!batch_size_) return;
+    const std::span<const ActiveCell> cells(batch_, batch_size_);
+    stats_.active_cells += batch_size_;
+    batch_size_ = 0;
+    if (slot_sink_) {
+      (*slot_sink_)(cells, slot_);
+    } else if (post_to_) {
+      if (post_to_->call_if_cheap(cells)) return;
+      post_to_->post(lease_.cells(), cells.size());
+      batch_ = lease_.reserve(kBatch);
+    } else if (drain_) {
+      drain_->call(cells);
+      if (drain_->queued()) drain_->drain(false);
+    } else {
+      (*sink_)(cells);
     }
   }
   uint64_t ref(int list, uint64_t index) const {
@@ -294,7 +487,11 @@ class TreeQuery {
   const TreeHeader& header_;
   BrickAccessor accessor_;
   double q_;
-  const ActiveCellSink& sink_;
+  const ActiveCellSink* sink_ = nullptr;
+  const ActiveCellSlotSink* slot_sink_ = nullptr;
+  uint32_t slot_ = 0;
+  BatchMailbox* post_to_ = nullptr;
+  BatchMailbox* drain_ = nullptr;
   bool walk_u8_orders_ = false;
   std::array<uint8_t, 3> bits_;
   uint32_t record_edge_ = 1;  // cells per record edge
@@ -307,7 +504,8 @@ class TreeQuery {
     if (begin < end) work_.push_back({list, begin, end, test});
   }
 
-  std::vector<ActiveCell> batch_ = std::vector<ActiveCell>(kBatch + 1);  // + 1: emit_group's 16-byte stores
+  BatchLease lease_;
+  ActiveCell* batch_ = lease_.reserve(kBatch);  // + 1 spare cell: emit_group's 16-byte stores
   size_t batch_size_ = 0;
   QueryStats stats_;
   std::vector<WorkRange> work_;
@@ -340,7 +538,7 @@ void TreeQuery::entries(int list, uint64_t begin, uint64_t end, bool test) {
       // Active untested: straight into the batch, a batch-full at a time.
       for (uint64_t i = begin; i < end;) {
         const uint64_t n = std::min<uint64_t>(end - i, kBatch - batch_size_);
-        ActiveCell* out = batch_.data() + batch_size_;
+        ActiveCell* out = batch_ + batch_size_;
         for (uint64_t j = 0; j < n; ++j) {
           uint64_t x, y, z;
           cell_at(i + j, x, y, z);
@@ -828,19 +1026,53 @@ void TreeQuery::execute(const WorkRange& w) {
   else entries<T>(w.list, w.begin, w.end, w.test);
 }
 
-template <typename T>
-QueryStats TreeQuery::run() {
-  const auto start = std::chrono::steady_clock::now();
-  stats_.isovalue = q_;
-  plan();
-  for (const WorkRange& w : work_) execute<T>(w);
-  flush();
-  stats_.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  return stats_;
+uint64_t TreeQuery::work_units(const WorkRange& w) const {
+  const uint64_t n = w.end - w.begin;
+  if (w.list == 3) return 2 * n;  // constant groups: eight stores each
+  switch (header_.variant) {
+    case TreeVariant::normal: return w.test ? 4 * n : n;
+    case TreeVariant::compact: return uint64_t(record_edge_) * record_edge_ * record_edge_ * n;
+    default: {
+      const bool walked = header_.voxel_type != VoxelType::u8 || (walk_u8_orders_ && header_.variant == TreeVariant::ordered);
+      return (walked ? 32 : 8) * n;
+    }
+  }
 }
+
+namespace {
+
+// Below this much work (about 30 us) a second thread costs more than it saves: waking a worker
+// takes tens of microseconds here.
+constexpr uint64_t kSerialWorkUnits = 16384;
+// Pieces: about this many per thread, so that a thread that starts late (or is descheduled)
+// still gets its share, and at least kMinPieceUnits each, so that taking a piece stays cheap.
+constexpr uint64_t kPiecesPerThread = 8, kMinPieceUnits = 2048;
+
+uint32_t helper_threads(const QueryOptions& options) {
+  if (options.threads == 1) return 0;
+  size_t n = std::min<size_t>(size_t(tbb::this_task_arena::max_concurrency()),
+                              tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism));
+  if (options.threads > 1) n = std::min<size_t>(n, size_t(options.threads));
+  return n > 1 ? uint32_t(n - 1) : 0;
+}
+
+}  // namespace
+
+uint32_t query_thread_slots(const QueryOptions& options) { return 1 + helper_threads(options); }
 
 QueryStats IntervalTree::query(const Volume& volume, double isovalue, const ActiveCellSink& sink,
                                 const QueryOptions& options) const {
+  return run_query(volume, isovalue, &sink, nullptr, options);
+}
+
+QueryStats IntervalTree::query_per_thread(const Volume& volume, double isovalue, const ActiveCellSlotSink& sink,
+                                          const QueryOptions& options) const {
+  return run_query(volume, isovalue, nullptr, &sink, options);
+}
+
+QueryStats IntervalTree::run_query(const Volume& volume, double isovalue, const ActiveCellSink* sink,
+                                   const ActiveCellSlotSink* slot_sink, const QueryOptions& options) const {
+  const auto start = std::chrono::steady_clock::now();
   check_volume(volume);
   // A range-limited tree lacks cells active only outside its range: refuse rather than answer short.
   if ((header_.flags & kTreeFlagRangeLimited) && !(isovalue >= header_.range_low && isovalue <= header_.range_high)) {
@@ -849,55 +1081,103 @@ QueryStats IntervalTree::query(const Volume& volume, double isovalue, const Acti
                   isovalue, header_.range_low, header_.range_high);
     throw Error(path() + text, 2);
   }
-  if (options.threads == 1) {
-    TreeQuery query(*this, volume, isovalue, sink, options);
-    return dispatch_voxel_type(header_.voxel_type, [&](auto tag) { return query.run<decltype(tag)>(); });
+  // The descent is planned on this thread; its ranges are then read here alone, or, with several
+  // threads and enough work, cut into pieces of about equal work that the threads take in turn
+  // (an atomic counter) while this thread starts on them at once, so a worker that wakes late
+  // takes less and a small query loses nothing. Each thread has its own query state (brick views,
+  // output batch).
+  TreeQuery main(*this, volume, isovalue, options);
+  main.plan();
+  const uint32_t helpers = helper_threads(options);
+  uint64_t total = 0;
+  for (const TreeQuery::WorkRange& w : main.work()) total += main.work_units(w);
+  auto finish = [&](QueryStats stats) {
+    stats.isovalue = isovalue;
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return stats;
+  };
+  if (helpers == 0 || (options.split_records == 0 && total < kSerialWorkUnits)) {
+    main.deliver_to(sink, slot_sink, 0, nullptr, nullptr);
+    dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
+      for (const TreeQuery::WorkRange& w : main.work()) main.execute<decltype(tag)>(w);
+    });
+    main.finish();
+    return finish(main.stats());
   }
-  // Several threads: the descent is planned once, its ranges cut into pieces of a few thousand
-  // records, and the pieces shared out; each thread has its own query state (brick views,
-  // output batch) and hands full batches to the sink under a lock.
-  const auto start = std::chrono::steady_clock::now();
-  TreeQuery planner(*this, volume, isovalue, sink, options);
-  planner.plan();
-  const uint64_t piece = header_.variant == TreeVariant::normal ? 32768 : header_.variant == TreeVariant::compact ? 64 : 4096;
   std::vector<TreeQuery::WorkRange> pieces;
-  for (const TreeQuery::WorkRange& w : planner.work())
-    for (uint64_t b = w.begin; b < w.end; b += piece) pieces.push_back({w.list, b, std::min(w.end, b + piece), w.test});
-  std::mutex sink_mutex;
-  const ActiveCellSink locked = [&](std::span<const ActiveCell> cells) {
-    std::lock_guard<std::mutex> lock(sink_mutex);
-    sink(cells);
-  };
-  tbb::enumerable_thread_specific<std::unique_ptr<TreeQuery>> locals(
-      [&] { return std::make_unique<TreeQuery>(*this, volume, isovalue, locked, options); });
-  auto work = [&] {
-    tbb::parallel_for(
-        tbb::blocked_range<size_t>(0, pieces.size(), 1),
-        [&](const tbb::blocked_range<size_t>& r) {
-          TreeQuery& q = *locals.local();
-          dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
-            for (size_t i = r.begin(); i < r.end(); ++i) q.execute<decltype(tag)>(pieces[i]);
-          });
-        },
-        tbb::simple_partitioner());
-  };
-  // A caller's ThreadLimit already bounds the current arena: a new arena only for a lower bound.
-  if (options.threads > 1 && tbb::this_task_arena::max_concurrency() > options.threads) {
-    tbb::task_arena arena(options.threads);
-    arena.execute(work);
-  } else {
-    work();
+  {
+    const uint64_t piece_units = std::max(kMinPieceUnits, total / (kPiecesPerThread * (helpers + 1)));
+    for (const TreeQuery::WorkRange& w : main.work()) {
+      const uint64_t per_record = std::max<uint64_t>(1, main.work_units({w.list, 0, 1, w.test}));
+      const uint64_t records = options.split_records ? options.split_records : std::max<uint64_t>(1, piece_units / per_record);
+      for (uint64_t b = w.begin; b < w.end; b += records) pieces.push_back({w.list, b, std::min(w.end, b + records), w.test});
+    }
   }
-  QueryStats stats = planner.stats();
-  stats.isovalue = isovalue;
-  for (auto& q : locals) {
-    q->finish();
-    stats.active_cells += q->stats().active_cells;
-    stats.cells_tested += q->stats().cells_tested;
-    stats.entries += q->stats().entries;
+  std::atomic<size_t> next{0};
+  std::vector<QueryStats> helper_stats(helpers);
+  // One sink: called through the mailbox (BatchMailbox); a sink per thread: by each thread itself.
+  std::optional<BatchMailbox> mailbox;
+  if (sink) mailbox.emplace(*sink);
+  BatchMailbox* const box = mailbox ? &*mailbox : nullptr;
+  // Takes pieces until none is left; stops everyone on an error (a corrupt reference, a sink
+  // that throws), which tbb hands to the wait below.
+  auto take_pieces = [&](TreeQuery& q, bool caller) {
+    try {
+      dispatch_voxel_type(header_.voxel_type, [&](auto tag) {
+        for (size_t i; (i = next.fetch_add(1, std::memory_order_relaxed)) < pieces.size();) {
+          q.execute<decltype(tag)>(pieces[i]);
+          if (caller && box && box->queued()) box->drain(false);
+        }
+      });
+      q.finish();
+    } catch (...) {
+      next.store(pieces.size(), std::memory_order_relaxed);
+      throw;
+    }
+  };
+  tbb::task_group group;
+  const uint32_t spawned = uint32_t(std::min<size_t>(helpers, pieces.size() - 1));
+  for (uint32_t h = 0; h < spawned; ++h)
+    group.run([&, h] {
+      // Entered before taking a piece: the caller waits for the batches of every helper that took one.
+      struct Entered {
+        BatchMailbox* box;
+        explicit Entered(BatchMailbox* b) : box(b) {
+          if (box) box->enter();
+        }
+        ~Entered() {
+          if (box) box->leave();
+        }
+      } entered(box);
+      if (next.load(std::memory_order_relaxed) >= pieces.size()) return;  // all taken already
+      TreeQuery q(*this, volume, isovalue, options);
+      q.deliver_to(nullptr, slot_sink, h + 1, box, nullptr);
+      take_pieces(q, false);
+      helper_stats[h] = q.stats();
+    });
+  main.deliver_to(sink, slot_sink, 0, nullptr, box);
+  std::exception_ptr error;
+  try {
+    take_pieces(main, true);
+    if (box) box->drain(true);
+  } catch (...) {
+    error = std::current_exception();
+    next.store(pieces.size(), std::memory_order_relaxed);
+    if (box) box->stop();  // helpers waiting to post go on (and drop their cells)
   }
-  stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  return stats;
+  try {
+    group.wait();
+  } catch (...) {
+    if (!error) error = std::current_exception();
+  }
+  if (error) std::rethrow_exception(error);
+  QueryStats stats = main.stats();
+  for (const QueryStats& h : helper_stats) {
+    stats.active_cells += h.active_cells;
+    stats.cells_tested += h.cells_tested;
+    stats.entries += h.entries;
+  }
+  return finish(stats);
 }
 
 }  // namespace matryoshka
