@@ -165,8 +165,11 @@ void RenderSession::prepare_level(uint32_t level) {
     for (uint32_t s = 0; s < scene_.surfaces.size(); ++s) {
       QueryOptions parallel;
       parallel.threads = 0;  // as many as the caller's ThreadLimit (render --threads) allows
-      const QueryStats q = tree->query(volume, scene_.surfaces[s].isovalue,
-                                        [&](std::span<const ActiveCell> cells) { layers_->insert(cells, s); }, parallel);
+      // Each query thread inserts into its own slot of the layers (merged by finish()).
+      layers_->prepare_slots(query_thread_slots(parallel));
+      const QueryStats q = tree->query_per_thread(
+          volume, scene_.surfaces[s].isovalue,
+          [&](std::span<const ActiveCell> cells, uint32_t slot) { layers_->insert(cells, s, slot); }, parallel);
       active_cells_[s] = q.active_cells;
     }
     query_seconds_ = now_seconds() - start;
