@@ -1,7 +1,7 @@
 // Layer insertion and traversal. A plane's key packs its cell's in-plane position in blocks of
 // kBlock x kBlock cells: (outer block, inner block, outer offset, inner offset, surface), so an
 // integer sort gives block-major order, row by row within a block. The traversal walks runs of
-// equal prefix forwards or backwards at each of the four levels, which serves all four
+// equal prefix (block rows, blocks, rows) forwards or backwards, which serves all four
 // direction-sign cases without re-sorting, and can leave a whole block out before decoding it.
 //
 // Block-major order is as front to back as row-major order: if cell B lies on or beyond cell A
