@@ -60,6 +60,15 @@ void expect_front_to_back(const std::vector<CellVisit>& order, Vec3 d, const std
     }
 }
 
+// Every direction-sign case: f(sx, sy, sz) for each of -1, 0, 1 per axis but (0, 0, 0).
+template <typename F>
+void for_each_direction_sign(F&& f) {
+  for (int sx = -1; sx <= 1; ++sx)
+    for (int sy = -1; sy <= 1; ++sy)
+      for (int sz = -1; sz <= 1; ++sz)
+        if (sx || sy || sz) f(sx, sy, sz);
+}
+
 TEST(MatryoshkaLayers, EveryCellOnceAndFrontToBackForAllDirections) {
   for (Dims cells : std::vector<Dims>{{5, 4, 3}, {6, 6, 6}, {7, 2, 5}, {1, 4, 4}, {3, 1, 3}, {2, 2, 2}, {1, 1, 1}, {9, 3, 1}}) {
     MatryoshkaLayers layers(cells);
@@ -71,19 +80,16 @@ TEST(MatryoshkaLayers, EveryCellOnceAndFrontToBackForAllDirections) {
     layers.insert(all, 0);
     layers.finish();
     EXPECT_EQ(layers.entries(), all.size());
-    for (int sx = -1; sx <= 1; ++sx)
-      for (int sy = -1; sy <= 1; ++sy)
-        for (int sz = -1; sz <= 1; ++sz) {
-          if (!sx && !sy && !sz) continue;
-          const Vec3 d{sx * 0.7, sy * 0.4, sz * 0.6};
-          const auto order = order_of(layers, d);
-          ASSERT_EQ(order.size(), all.size());
-          std::set<std::tuple<uint32_t, uint32_t, uint32_t>> seen;
-          for (const auto& v : order) seen.insert({v.x, v.y, v.z});
-          EXPECT_EQ(seen.size(), all.size());
-          expect_front_to_back(order, d, std::to_string(cells[0]) + "x" + std::to_string(cells[1]) + "x" +
-                                             std::to_string(cells[2]));
-        }
+    for_each_direction_sign([&](int sx, int sy, int sz) {
+      const Vec3 d{sx * 0.7, sy * 0.4, sz * 0.6};
+      const auto order = order_of(layers, d);
+      ASSERT_EQ(order.size(), all.size());
+      std::set<std::tuple<uint32_t, uint32_t, uint32_t>> seen;
+      for (const auto& v : order) seen.insert({v.x, v.y, v.z});
+      EXPECT_EQ(seen.size(), all.size());
+      expect_front_to_back(order, d, std::to_string(cells[0]) + "x" + std::to_string(cells[1]) + "x" +
+                                         std::to_string(cells[2]));
+    });
   }
 }
 
@@ -104,18 +110,15 @@ TEST(MatryoshkaLayers, BlockMajorOrderIsFrontToBackAcrossBlocks) {
         expected[{x, y, z}] = surfaces;
       }
   layers.finish();
-  for (int sx = -1; sx <= 1; ++sx)
-    for (int sy = -1; sy <= 1; ++sy)
-      for (int sz = -1; sz <= 1; ++sz) {
-        if (!sx && !sy && !sz) continue;
-        const Vec3 d{sx * 0.3, sy * 0.8, sz * 0.5};
-        const auto order = order_of(layers, d);
-        ASSERT_EQ(order.size(), expected.size());
-        std::map<std::tuple<uint32_t, uint32_t, uint32_t>, uint32_t> seen;
-        for (const auto& v : order) seen[{v.x, v.y, v.z}] = v.surfaces;
-        EXPECT_EQ(seen, expected);
-        expect_front_to_back(order, d, "27x19x22 sparse, direction " + std::to_string(sx) + "," + std::to_string(sy) + "," + std::to_string(sz));
-      }
+  for_each_direction_sign([&](int sx, int sy, int sz) {
+    const Vec3 d{sx * 0.3, sy * 0.8, sz * 0.5};
+    const auto order = order_of(layers, d);
+    ASSERT_EQ(order.size(), expected.size());
+    std::map<std::tuple<uint32_t, uint32_t, uint32_t>, uint32_t> seen;
+    for (const auto& v : order) seen[{v.x, v.y, v.z}] = v.surfaces;
+    EXPECT_EQ(seen, expected);
+    expect_front_to_back(order, d, "27x19x22 sparse, direction " + std::to_string(sx) + "," + std::to_string(sy) + "," + std::to_string(sz));
+  });
 }
 
 // The block filter: a block is offered with a box holding all its cells, before any of them is

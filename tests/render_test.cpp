@@ -266,6 +266,19 @@ TEST(Render, CorruptBrickMetWhileDrawingIsTheVolumesError) {
   }
 }
 
+// One view rendered with culling and without: the same bytes, colour and depth.
+std::pair<FrameResult, FrameResult> render_with_and_without_culling(RenderSession& culled, RenderSession& full,
+                                                                    double azimuth, double elevation, uint32_t size) {
+  CameraSpec camera;
+  camera.azimuth = azimuth;
+  camera.elevation = elevation;
+  camera.width = camera.height = size;
+  std::pair<FrameResult, FrameResult> frames{culled.render(camera), full.render(camera)};
+  EXPECT_EQ(frames.first.image.rgba, frames.second.image.rgba) << azimuth;
+  EXPECT_EQ(frames.first.image.depth, frames.second.image.depth) << azimuth;
+  return frames;
+}
+
 // Layer-level occlusion leaves out whole inner layers only when what they could show is already
 // covered: a filled noise scene where it triggers renders to the same bytes without it.
 TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
@@ -279,12 +292,7 @@ TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
   RenderSession culled(scene), full(without);
   uint64_t skipped = 0;
   for (double azimuth : {30.0, 120.0, 210.0, 300.0}) {
-    CameraSpec camera;
-    camera.azimuth = azimuth;
-    camera.width = camera.height = 256;
-    const FrameResult a = culled.render(camera), b = full.render(camera);
-    EXPECT_EQ(a.image.rgba, b.image.rgba) << azimuth;
-    EXPECT_EQ(a.image.depth, b.image.depth) << azimuth;
+    const auto [a, b] = render_with_and_without_culling(culled, full, azimuth, CameraSpec{}.elevation, 256);
     EXPECT_EQ(b.stats.layers_skipped, 0u);
     if (a.stats.entries_skipped > 0) {
       EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled, b.stats.cells_visited + b.stats.cells_culled) << azimuth;
@@ -308,13 +316,7 @@ TEST(Render, BlockCullingLeavesOutHiddenBlocksAndChangesNoPixel) {
     RenderSession culled(scene), full(without);
     uint64_t skipped = 0;
     for (double azimuth : {30.0, 135.0, 250.0}) {
-      CameraSpec camera;
-      camera.azimuth = azimuth;
-      camera.elevation = azimuth > 200 ? -40 : 25;
-      camera.width = camera.height = 160;
-      const FrameResult a = culled.render(camera), b = full.render(camera);
-      EXPECT_EQ(a.image.rgba, b.image.rgba) << azimuth;
-      EXPECT_EQ(a.image.depth, b.image.depth) << azimuth;
+      const auto [a, b] = render_with_and_without_culling(culled, full, azimuth, azimuth > 200 ? -40 : 25, 160);
       EXPECT_EQ(b.stats.block_entries_skipped, 0u);
       if (a.stats.block_entries_skipped > 0) {
         EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled + a.stats.cells_no_pixel,

@@ -155,18 +155,14 @@ nlohmann::json run_tree_bench(const TreeBenchOptions& options) {
               uint64_t sum = 0;
               QueryStats s;
               if (t < 2) {
-                s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) {
-                  for (const ActiveCell& c : cells) sum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
-                }, o);
+                s = tree.query(volume, q, [&](std::span<const ActiveCell> cells) { sum += cell_checksum(cells); }, o);
               } else {
                 struct alignas(64) Slot {
                   uint64_t sum = 0;
                 };
                 std::vector<Slot> slots(query_thread_slots(o));
                 s = tree.query_per_thread(volume, q, [&](std::span<const ActiveCell> cells, uint32_t slot) {
-                  uint64_t local = 0;
-                  for (const ActiveCell& c : cells) local += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
-                  slots[slot].sum += local;
+                  slots[slot].sum += cell_checksum(cells);
                 }, o);
                 for (const Slot& slot : slots) sum += slot.sum;
               }

@@ -17,4 +17,12 @@ using ActiveCellSink = std::function<void(std::span<const ActiveCell>)>;
 // IntervalTree::query_per_thread).
 using ActiveCellSlotSink = std::function<void(std::span<const ActiveCell>, uint32_t slot)>;
 
+// An order-independent sum over a set of cells (each coordinate in its own bits), so deliveries
+// in any order and from any number of threads can be compared.
+inline uint64_t cell_checksum(std::span<const ActiveCell> cells) {
+  uint64_t sum = 0;
+  for (const ActiveCell& c : cells) sum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
+  return sum;
+}
+
 }  // namespace matryoshka

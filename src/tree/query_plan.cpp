@@ -45,9 +45,7 @@ QueryRun run_queries(const IntervalTree& tree, const Volume& volume, const std::
                      const QueryOptions& options) {
   QueryRun run;
   uint64_t checksum = 0;
-  const ActiveCellSink sink = [&](std::span<const ActiveCell> cells) {
-    for (const ActiveCell& c : cells) checksum += c.x ^ (uint64_t(c.y) << 21) ^ (uint64_t(c.z) << 42);
-  };
+  const ActiveCellSink sink = [&](std::span<const ActiveCell> cells) { checksum += cell_checksum(cells); };
   const double start = now_seconds();
   for (double q : isovalues) run.queries.push_back(tree.query(volume, q, sink, options));
   run.total_seconds = now_seconds() - start;
