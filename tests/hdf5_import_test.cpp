@@ -567,6 +567,87 @@ TEST(Hdf5Import, BudgetFarBelowTheDataset) {
   EXPECT_NE(w.find("chunk extent 128"), std::string::npos) << w;
 }
 
+// Peak resident bytes since the last reset (Linux: writing 5 to clear_refs resets VmHWM).
+void reset_peak_rss() { std::ofstream("/proc/self/clear_refs") << "5"; }
+uint64_t status_kib(const char* key) {
+  std::ifstream f("/proc/self/status");
+  for (std::string line; std::getline(f, line);)
+    if (line.rfind(key, 0) == 0) return std::stoull(line.substr(std::strlen(key)));
+  return 0;
+}
+
+// Many small chunks per plane: libhdf5 1.10 keeps a few KB per chunk a read touches, so reads are
+// cut at chunk borders into pieces of at most a few hundred chunks. Pieces along every axis (one
+// dataset several chunks wide, one thousands) must reassemble the same voxels, each piece must
+// touch few chunks, and the process must not grow by HDF5's bookkeeping for all of them: a
+// 6x6x4096 dataset in 2x2x2 chunks read in one H5Dread took ~120 MB here.
+TEST(Hdf5Import, ManySmallChunksAreReadInBoundedPieces) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("small-chunks.h5");
+  const std::vector<hsize_t> wide = {6, 6, 4096}, deep = {40, 12, 6};
+  const auto wide_data = pattern<uint8_t>(6 * 6 * 4096, 0, 255, 5);
+  const auto deep_data = pattern<float>(40 * 12 * 6, -3, 3, 7);
+  {
+    Id file{create_file(in), H5Fclose};
+    // The wide one is written in column pieces so the writer does not hold HDF5's bookkeeping for
+    // all its 9 K chunks either.
+    Id w{write_dataset(file, "/wide", H5T_STD_U8LE, H5T_NATIVE_UINT8, wide, nullptr, {{2, 2, 2}}), H5Dclose};
+    Id space{H5Dget_space(w), H5Sclose};
+    for (hsize_t x = 0; x < wide[2]; x += 512) {
+      const hsize_t start[3] = {0, 0, x}, count[3] = {6, 6, 512};
+      ASSERT_GE(H5Sselect_hyperslab(space, H5S_SELECT_SET, start, nullptr, count, nullptr), 0);
+      Id memory{H5Screate_simple(3, count, nullptr), H5Sclose};
+      std::vector<uint8_t> piece(6 * 6 * 512);
+      for (hsize_t z = 0; z < 6; ++z)
+        for (hsize_t y = 0; y < 6; ++y)
+          std::memcpy(&piece[(z * 6 + y) * 512], &wide_data[(z * 6 + y) * wide[2] + x], 512);
+      ASSERT_GE(H5Dwrite(w, H5T_NATIVE_UINT8, memory, space, H5P_DEFAULT, piece.data()), 0);
+    }
+    Id d{write_dataset(file, "/deep", H5T_IEEE_F32LE, H5T_NATIVE_FLOAT, deep, deep_data.data(), {{1, 2, 2}, true}), H5Dclose};
+  }
+  const std::vector<double> deep_reference(deep_data.begin(), deep_data.end());
+  for (uint64_t budget : {uint64_t(256) << 10, uint64_t(64) << 20})
+    for (bool xyz : {false, true}) {
+      SCOPED_TRACE("budget " + std::to_string(budget) + (xyz ? " xyz" : " zyx"));
+      ImportOptions o = dataset_options("/deep");
+      o.order_xyz = xyz;
+      o.brick_edge = 8;
+      o.memory_budget = budget;
+      ImportStatistics stats;
+      o.statistics = &stats;
+      const std::string out = dir.path("deep.vol");
+      fs::remove(out);
+      import_hdf5(in, out, o);
+      EXPECT_LE(stats.peak_buffer_bytes, budget);
+      EXPECT_GE(stats.most_chunks_per_read, 1u);
+      EXPECT_LE(stats.most_chunks_per_read, budget < (1u << 20) ? 4u : 256u);
+      EXPECT_GE(stats.reads, 40u * 6 * 3 / stats.most_chunks_per_read);
+      expect_volume_equals(Volume(out), deep_reference, {40, 12, 6}, xyz);
+    }
+
+  ImportOptions o = dataset_options("/wide");
+  o.memory_budget = 64 << 20;
+  ImportStatistics stats;
+  o.statistics = &stats;
+  const uint64_t before = status_kib("VmRSS:") << 10;
+  reset_peak_rss();
+  import_hdf5(in, dir.path("wide.vol"), o);
+  const uint64_t peak = status_kib("VmHWM:") << 10;
+  EXPECT_LE(stats.most_chunks_per_read, 256u);
+  EXPECT_GE(stats.reads, 3u * 3 * 2048 / 256);
+  expect_volume_equals(Volume(dir.path("wide.vol")), std::vector<double>(wide_data.begin(), wide_data.end()),
+                       {6, 6, 4096}, false);
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "ASan build: its quarantine and shadow memory make resident bytes meaningless";
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+  GTEST_SKIP() << "ASan build: its quarantine and shadow memory make resident bytes meaningless";
+#endif
+#endif
+  // The output is 0.6 MB and the window smaller; without the cut HDF5 alone took ~120 MB.
+  EXPECT_LT(peak - std::min(peak, before), uint64_t(48) << 20) << "peak " << peak << " before " << before;
+}
+
 TEST(Hdf5Import, ConstantAndOddShapes) {
   ScratchDirectory dir;
   const std::string in = dir.path("c.h5");

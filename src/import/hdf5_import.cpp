@@ -24,6 +24,8 @@
 // brick rows (chunks on a column border are then read twice). HDF5 keeps a one-chunk cache (so
 // each chunk is one pread) plus its conversion buffer; both count against the budget. Unfiltered
 // chunked datasets whose chunk layers exceed the budget fall back to plane-wise reads, no cache.
+// A read is cut at chunk borders so no H5Dread touches more than a few hundred chunks: libhdf5
+// keeps per-chunk bookkeeping for every chunk of a read, and that too counts against the budget.
 // Bricks are cut from the window in parallel and written with VolumeWriter::write_brick.
 #include <hdf5.h>
 #include <tbb/parallel_for.h>
@@ -544,16 +546,25 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
   const uint64_t E = d.brick_edge;
   const BrickGrid bricks(d.dims, d.brick_edge);
   uint64_t chunk0 = 1, chunk_bytes = 0;
+  std::array<uint64_t, 3> chunk_extent{0, 0, 0};  // per spatial axis, slowest first; 0 = contiguous
   if (!info.chunks.empty()) {
     chunk0 = info.chunks[size_t(axes.spatial[0])];
     chunk_bytes = H5Tget_size(file_type);
     for (hsize_t c : info.chunks) chunk_bytes *= c;
+    for (int i = 0; i < 3; ++i) chunk_extent[size_t(i)] = std::max<uint64_t>(1, info.chunks[size_t(axes.spatial[i])]);
   }
   const uint64_t brick_bytes = std::min<uint64_t>(E + 1, d.dims[0]) * std::min<uint64_t>(E + 1, d.dims[1]) *
                                std::min<uint64_t>(E + 1, d.dims[2]) * vs;
   const uint64_t budget = options.memory_budget;
   // HDF5 converts types in strips of this size.
   const uint64_t conversion_bytes = std::clamp<uint64_t>(budget / 16, 64u << 10, 1u << 20);
+  // libhdf5 1.10 keeps a few KB of bookkeeping (file and memory dataspaces) for every chunk one
+  // H5Dread touches, outside any buffer we size: one read of a wide dataset in 2x2x2 chunks
+  // touched 295 K chunks and took 1.9 GB. Reads are therefore cut at chunk borders into pieces of
+  // at most `chunks_per_read` chunks (each chunk still read whole by one piece, so decompressed
+  // once), and that bookkeeping is counted against the budget.
+  constexpr uint64_t kBytesPerChunkTouched = 8 << 10;  // measured ~6.6 KB
+  const uint64_t chunks_per_read = std::clamp<uint64_t>(budget / 32 / kBytesPerChunkTouched, 4, 256);
   const uint64_t stream_bricks = bricks.counts[size_t(axes.output_axis[0])];
   const uint64_t row_bricks = bricks.counts[1];  // spatial[1] is always y
   auto window_planes = [&](uint64_t read_planes) { return std::min<uint64_t>(E + read_planes, n0 + E); };
@@ -567,7 +578,8 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
     p.chunk_aligned = chunk_aligned;
     // HDF5's own buffers: the one-chunk cache and a compressed chunk, or (unaligned, unfiltered)
     // nothing but the conversion buffer.
-    p.library_bytes = (chunk_aligned ? 2 * chunk_bytes : 0) + conversion_bytes;
+    p.library_bytes = (chunk_aligned ? 2 * chunk_bytes : 0) + conversion_bytes +
+                      (info.chunks.empty() ? 0 : chunks_per_read * kBytesPerChunkTouched);
     p.min_read = chunk_aligned ? std::min<uint64_t>(chunk0, n0) : 1;
     const uint64_t fixed = p.library_bytes + brick_bytes;
     p.rows_per_column = row_bricks;
@@ -625,7 +637,7 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
   VolumeWriter writer(output, d);
   Progress progress("import " + input, bricks.brick_count());
   Handle file_space(check(H5Dget_space(dataset), input, object + ": no dataspace"), H5Sclose);
-  uint64_t reads = 0;
+  uint64_t reads = 0, most_chunks_per_read = 0;
 
   for (uint64_t row0 = 0; row0 < row_bricks; row0 += rows_per_column) {
     const uint64_t row1 = std::min(row_bricks, row0 + rows_per_column);
@@ -644,22 +656,55 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
           std::memmove(window.data(), window.data() + (keep_from - first) * this_plane, (filled - keep_from) * this_plane);
           first = keep_from;
         }
-        hsize_t start[4] = {0, 0, 0, 0}, extent[4] = {1, 1, 1, 1};
-        if (axes.component >= 0) start[axes.component] = options.index.value_or(0);
-        start[axes.spatial[0]] = filled;
-        extent[axes.spatial[0]] = count;
-        start[axes.spatial[1]] = y0;
-        extent[axes.spatial[1]] = y_rows;
-        extent[axes.spatial[2]] = n2;
-        check_status(H5Sselect_hyperslab(file_space, H5S_SELECT_SET, start, nullptr, extent, nullptr), input,
-                     object + ": cannot select a hyperslab");
         const hsize_t memory_extent[3] = {count, y_rows, n2};
         Handle memory_space(H5Screate_simple(3, memory_extent, nullptr), H5Sclose);
         uint8_t* target = window.data() + (filled - first) * this_plane;
-        if (H5Dread(dataset, types.memory, memory_space, file_space, dxpl, target) < 0)
-          fail(input, object + ": cannot read planes " + std::to_string(filled) + ".." +
-                          std::to_string(filled + count - 1) + ": " + hdf5_message());
-        ++reads;
+        // The slab [filled, +count) x [y0, +y_rows) x [0, n2), in pieces of whole chunks.
+        const std::array<uint64_t, 3> lo{filled, y0, 0}, hi{filled + count, y0 + y_rows, n2};
+        std::array<uint64_t, 3> group = hi;  // chunks per piece along each axis (all: no split)
+        if (!info.chunks.empty()) {
+          uint64_t room = chunks_per_read;
+          for (int i = 2; i >= 0; --i) {  // fastest axis first: pieces stay long rows
+            const uint64_t c = chunk_extent[size_t(i)];
+            const uint64_t spanned = (hi[size_t(i)] - 1) / c - lo[size_t(i)] / c + 1;
+            group[size_t(i)] = std::clamp<uint64_t>(room, 1, spanned);
+            room = std::max<uint64_t>(1, room / group[size_t(i)]);
+          }
+        }
+        auto piece_end = [&](int i, uint64_t from) {
+          if (info.chunks.empty()) return hi[size_t(i)];
+          const uint64_t c = chunk_extent[size_t(i)];
+          return std::min(hi[size_t(i)], (from / c + group[size_t(i)]) * c);
+        };
+        for (uint64_t p0 = lo[0]; p0 < hi[0]; p0 = piece_end(0, p0))
+          for (uint64_t r0 = lo[1]; r0 < hi[1]; r0 = piece_end(1, r0))
+            for (uint64_t x0 = lo[2]; x0 < hi[2]; x0 = piece_end(2, x0)) {
+              const std::array<uint64_t, 3> a{p0, r0, x0}, b{piece_end(0, p0), piece_end(1, r0), piece_end(2, x0)};
+              hsize_t start[4] = {0, 0, 0, 0}, extent[4] = {1, 1, 1, 1};
+              if (axes.component >= 0) start[axes.component] = options.index.value_or(0);
+              for (int i = 0; i < 3; ++i) {
+                start[axes.spatial[i]] = a[size_t(i)];
+                extent[axes.spatial[i]] = b[size_t(i)] - a[size_t(i)];
+              }
+              check_status(H5Sselect_hyperslab(file_space, H5S_SELECT_SET, start, nullptr, extent, nullptr), input,
+                           object + ": cannot select a hyperslab");
+              const hsize_t memory_start[3] = {a[0] - lo[0], a[1] - lo[1], a[2] - lo[2]};
+              const hsize_t memory_count[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+              check_status(H5Sselect_hyperslab(memory_space, H5S_SELECT_SET, memory_start, nullptr, memory_count,
+                                               nullptr),
+                           input, object + ": cannot select a memory hyperslab");
+              if (H5Dread(dataset, types.memory, memory_space, file_space, dxpl, target) < 0)
+                fail(input, object + ": cannot read planes " + std::to_string(a[0]) + ".." +
+                                std::to_string(b[0] - 1) + ", rows " + std::to_string(a[1]) + ".." +
+                                std::to_string(b[1] - 1) + ": " + hdf5_message());
+              ++reads;
+              if (!info.chunks.empty()) {
+                uint64_t touched = 1;
+                for (int i = 0; i < 3; ++i)
+                  touched *= (b[size_t(i)] - 1) / chunk_extent[size_t(i)] - a[size_t(i)] / chunk_extent[size_t(i)] + 1;
+                most_chunks_per_read = std::max(most_chunks_per_read, touched);
+              }
+            }
         const uint64_t n = count * y_rows * n2;
         if (types.int64_to_double) {
           // In place: 8-byte integers become 8-byte doubles; refused unless exact (|v| <= 2^53).
@@ -739,6 +784,7 @@ void import_hdf5(const std::string& input, const std::string& output, const Impo
     stats->peak_buffer_bytes = meter.peak();
     stats->planned_budget = budget;
     stats->reads = reads;
+    stats->most_chunks_per_read = most_chunks_per_read;
     stats->object = path;
     stats->source_type = info.type;
   }

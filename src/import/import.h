@@ -23,6 +23,7 @@ struct ImportStatistics {
   uint64_t peak_buffer_bytes = 0;  // most bytes of importer-held voxel buffers alive at once
   uint64_t planned_budget = 0;     // the memory budget the importer planned against
   uint64_t reads = 0;              // hyperslab reads (HDF5) or brick batches (OpenVDB)
+  uint64_t most_chunks_per_read = 0;  // HDF5: most dataset chunks one read touched (0: contiguous)
   std::string object;              // the grid or dataset imported
   std::string source_type;         // e.g. "float", "vec3s", "u64 little-endian"
   double source_min = 0, source_max = 0;  // quantisation range used (OpenVDB u8/u16 output)
