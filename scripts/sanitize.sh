@@ -7,6 +7,10 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${MATRYOSHKA_ASAN_BUILD_DIR:-$root/build-asan}"
 seconds="${MATRYOSHKA_FUZZ_SECONDS:-25}"
+# A fixed seed: a given commit explores the same mutants on every run, so a clean local run of
+# this script predicts CI's (up to machine speed, which sets how far 25 s gets). Explore further
+# with another seed or longer: MATRYOSHKA_FUZZ_SEED=7 MATRYOSHKA_FUZZ_SECONDS=600.
+fuzz_seed="${MATRYOSHKA_FUZZ_SEED:-1}"
 stage_start=$SECONDS
 say() { printf '[sanitize %4ds] %s\n' $((SECONDS - stage_start)) "$*"; }
 if ! command -v clang++ >/dev/null; then
@@ -50,9 +54,9 @@ for target in "$build"/fuzz_*; do
     say "$name: replaying $(ls "$crashers" | wc -l) committed crashers"
     "$target" -runs=1 "$crashers"/* </dev/null >"$work/replay.log" 2>&1 || { tail -40 "$work/replay.log"; exit 1; }
   fi
-  say "$name: fuzzing ${seconds}s from $(ls "$corpus" 2>/dev/null | wc -l) seeds"
+  say "$name: fuzzing ${seconds}s (seed $fuzz_seed) from $(ls "$corpus" 2>/dev/null | wc -l) seeds"
   # New corpus entries go to the work directory: the committed corpus only changes by hand.
-  if ! "$target" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2560 -max_len=65536 -print_final_stats=1 \
+  if ! "$target" -seed="$fuzz_seed" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2560 -max_len=65536 -print_final_stats=1 \
        -artifact_prefix="$work/artifacts/" "$work/corpus" "$corpus" </dev/null >"$work/fuzz.log" 2>&1; then
     # libhdf5 and OpenVDB size buffers from file fields; a single huge malloc inside them is theirs
     # to fix, and a user never meets it as a crash (import runs them in a child under RLIMIT_DATA:
@@ -69,7 +73,7 @@ for target in "$build"/fuzz_*; do
     innermost=$(awk '/ERROR: AddressSanitizer|ALARM: working on the last Unit/{f=1} f && /^ +#[0-9]+ /' "$work/fuzz.log" |
                 grep -m1 -E 'matryoshka::|libhdf5|libopenvdb' || true)
     if [[ "$short" == hdf5 || "$short" == vdb ]] && grep -qE 'libhdf5|libopenvdb' <<<"$innermost"; then
-      what=$(grep -o -E 'AddressSanitizer: [a-z-]*|ALARM: working on the last Unit' "$work/fuzz.log" | head -1)
+      what=$(grep -o -E 'AddressSanitizer: [A-Za-z-]*|ALARM: working on the last Unit' "$work/fuzz.log" | head -1)
       results+=("$(printf '%-14s third-party finding: %s inside the library; input kept in %s' "$name" "$what" "$work/artifacts")")
       continue
     fi
