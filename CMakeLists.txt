@@ -140,6 +140,7 @@ if(NOT MATRYOSHKA_WITH_VIEW)
 endif()
 add_executable(matryoshka ${tool_sources})
 target_link_libraries(matryoshka PRIVATE matryoshka_lib)
+install(TARGETS matryoshka RUNTIME DESTINATION bin)
 
 if(MATRYOSHKA_BUILD_TESTS)
   enable_testing()

@@ -24,6 +24,11 @@ set_target_properties(matryoshka_lib PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 pybind11_add_module(matryoshka_python MODULE NO_EXTRAS matryoshka_module.cpp)  # NO_EXTRAS: no LTO (minutes of link time)
 target_link_libraries(matryoshka_python PRIVATE matryoshka_lib)
+# import_file runs libhdf5 and OpenVDB in a child process: the matryoshka executable, looked for
+# where this build and its install put it (MATRYOSHKA_CLI overrides both).
+target_compile_definitions(matryoshka_python PRIVATE
+  MATRYOSHKA_BUILD_EXECUTABLE="$<TARGET_FILE:matryoshka>"
+  MATRYOSHKA_INSTALL_EXECUTABLE="${CMAKE_INSTALL_PREFIX}/bin/matryoshka")
 set_target_properties(matryoshka_python PROPERTIES OUTPUT_NAME matryoshka
                       LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python)
 

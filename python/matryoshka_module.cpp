@@ -6,6 +6,10 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <mutex>
@@ -180,6 +184,31 @@ ProgressCallback progress_callback(const py::object& callback) {
     }
   };
   return p;
+}
+
+// The matryoshka executable that runs imports in a child: $MATRYOSHKA_CLI, else the one this
+// module was built beside, else the installed one, else the first on PATH.
+std::string matryoshka_executable() {
+  auto runnable = [](const std::string& path) { return !path.empty() && ::access(path.c_str(), X_OK) == 0; };
+  if (const char* env = std::getenv("MATRYOSHKA_CLI")) {
+    if (runnable(env)) return env;
+    throw Error(std::string("MATRYOSHKA_CLI=") + env + " is not an executable file");
+  }
+  for (const char* baked : {MATRYOSHKA_BUILD_EXECUTABLE, MATRYOSHKA_INSTALL_EXECUTABLE})
+    if (runnable(baked)) return baked;
+  if (const char* path = std::getenv("PATH")) {
+    std::string dirs = path;
+    for (size_t at = 0; at <= dirs.size();) {
+      const size_t end = std::min(dirs.find(':', at), dirs.size());
+      const std::string candidate = dirs.substr(at, end - at) + "/matryoshka";
+      if (end > at && runnable(candidate)) return candidate;
+      at = end + 1;
+    }
+  }
+  throw Error(std::string("OpenVDB and HDF5 files are imported in a child process (their libraries can crash on "
+                          "hostile files), which needs the matryoshka executable: not found at ") +
+              MATRYOSHKA_BUILD_EXECUTABLE + ", " + MATRYOSHKA_INSTALL_EXECUTABLE +
+              " or on PATH; set MATRYOSHKA_CLI, or pass isolate=False to read in this process");
 }
 
 // --- volumes -----------------------------------------------------------------------------------
@@ -705,7 +734,8 @@ PYBIND11_MODULE(matryoshka, m) {
          const py::object& dtype, const std::string& endian, const py::object& spacing, uint64_t skip,
          const std::string& grid, const py::object& bbox, const py::object& range, bool magnitude,
          const std::string& dataset, const std::string& order, const py::object& index, uint64_t memory,
-         uint32_t brick, const std::string& encoding, int zstd_level, int threads, const py::object& progress) {
+         uint32_t brick, const std::string& encoding, int zstd_level, int threads, const py::object& progress,
+         bool isolate, double time_limit) {
         ImportOptions o;
         const auto f = parse_import_format(format);
         if (!f) throw py::value_error("unknown format '" + format + "': expected raw, nrrd, voreen, vdb or hdf5");
@@ -732,13 +762,19 @@ PYBIND11_MODULE(matryoshka, m) {
         o.brick_edge = brick;
         o.encoding = encoding_of(encoding);
         o.zstd_level = zstd_level;
+        // libhdf5 and OpenVDB can crash or hang on a hostile file: as in the CLI, they run in a
+        // child process, so that becomes an exception instead of the end of this interpreter.
+        const ImportFormat actual = o.format == ImportFormat::automatic ? detect_import_format(input) : o.format;
+        const bool in_child = isolate && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5);
+        const std::string program = in_child ? matryoshka_executable() : std::string();
         ProgressCallback callback = progress_callback(progress);
         ImportReport r;
         {
           Progress::ObserverScope scope(callback.observer);
           py::gil_scoped_release release;
           ThreadLimit limit(threads);
-          r = import_volume(input, output, o);
+          r = in_child ? import_volume_in_child(program, input, output, o, import_child_limits(o, time_limit), threads)
+                       : import_volume(input, output, o);
         }
         callback.rethrow_pending();
         py::dict d;
@@ -756,8 +792,12 @@ PYBIND11_MODULE(matryoshka, m) {
       py::arg("grid") = "", py::arg("bbox") = py::none(), py::arg("range") = py::none(), py::arg("magnitude") = false,
       py::arg("dataset") = "", py::arg("order") = "zyx", py::arg("index") = py::none(),
       py::arg("memory") = uint64_t(1) << 30, py::arg("brick") = kDefaultBrickEdge, py::arg("encoding") = "raw",
-      py::arg("zstd_level") = 3, py::arg("threads") = 0, py::arg("progress") = py::none(),
-      "`matryoshka import`: raw, NRRD, Voreen, OpenVDB or HDF5 to a volume file; returns the report");
+      py::arg("zstd_level") = 3, py::arg("threads") = 0, py::arg("progress") = py::none(), py::arg("isolate") = true,
+      py::arg("time_limit") = 3600.0,
+      "`matryoshka import`: raw, NRRD, Voreen, OpenVDB or HDF5 to a volume file; returns the report. OpenVDB and "
+      "HDF5 files are read by the matryoshka executable in a child process (MATRYOSHKA_CLI names it) under "
+      "time_limit seconds (0 = none), so a crash or hang in those libraries raises instead of ending Python; "
+      "isolate=False reads them in this process");
 
   m.def(
       "preprocess",

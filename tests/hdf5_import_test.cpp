@@ -13,11 +13,13 @@
 #include <limits>
 #include <random>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
 #include "core/error.h"
+#include "core/progress.h"
 #include "import/import.h"
 #include "test_support.h"
 #include "volume/volume.h"
@@ -42,6 +44,11 @@ std::vector<std::string> entries(const fs::path& dir) {
   for (const auto& e : fs::directory_iterator(dir)) names.push_back(e.path().filename().string());
   std::sort(names.begin(), names.end());
   return names;
+}
+
+std::string file_bytes(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
 }
 
 hid_t create_file(const std::string& path) {
@@ -646,6 +653,78 @@ TEST(Hdf5Import, ManySmallChunksAreReadInBoundedPieces) {
 #endif
   // The output is 0.6 MB and the window smaller; without the cut HDF5 alone took ~120 MB.
   EXPECT_LT(peak - std::min(peak, before), uint64_t(48) << 20) << "peak " << peak << " before " << before;
+}
+
+// The child-process import that the CLI and the Python module use for HDF5: the same file bytes
+// as in this process (with options that travel as flags), the child's progress reaching this
+// thread's observer, a refusal as an Error with the child's message and exit code, and a libhdf5
+// crash (a committed third-party finding) as a clean Error with nothing written.
+TEST(Hdf5Import, InAChildProcessAsInThisOne) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("child.h5");
+  const auto data = pattern<float>(20 * 30 * 40, -2, 5, 3);
+  {
+    Id file{create_file(in), H5Fclose};
+    Id a{write_dataset(file, "/g/volume", H5T_IEEE_F32BE, H5T_NATIVE_FLOAT, {20, 30, 40}, data.data(), {{4, 8, 8}, true}), H5Dclose};
+    Id b{write_dataset(file, "/other", H5T_STD_U8LE, H5T_NATIVE_FLOAT, {4, 4, 4}, data.data()), H5Dclose};
+  }
+  ImportOptions o = dataset_options("/g/volume");
+  o.format = ImportFormat::hdf5;
+  o.order_xyz = true;
+  o.brick_edge = 8;
+  o.encoding = BrickEncoding::zstd;
+  o.zstd_level = 5;
+  o.spacing = std::array<double, 3>{0.1, 1.0 / 3, 2.5};
+  o.memory_budget = 1 << 20;
+  import_volume(in, dir.path("here.vol"), o);
+  std::vector<std::tuple<std::string, uint64_t, uint64_t>> seen;
+  ImportReport r;
+  {
+    Progress::ObserverScope scope([&](const std::string& label, uint64_t done, uint64_t total) {
+      seen.emplace_back(label, done, total);
+    });
+    r = import_volume_in_child(MATRYOSHKA_CLI, in, dir.path("child.vol"), o, import_child_limits(o, 60), 1);
+  }
+  EXPECT_EQ(file_bytes(dir.path("child.vol")), file_bytes(dir.path("here.vol")));
+  EXPECT_EQ(r.dims, (Dims{20, 30, 40}));
+  EXPECT_EQ(r.type, VoxelType::f32);
+  EXPECT_EQ(r.format, ImportFormat::hdf5);
+  EXPECT_EQ(r.output, dir.path("child.vol"));
+  EXPECT_EQ(r.bytes_written, fs::file_size(dir.path("child.vol")));
+  ASSERT_FALSE(seen.empty());
+  EXPECT_EQ(std::get<0>(seen.back()), "import " + in);
+  EXPECT_EQ(std::get<1>(seen.back()), std::get<2>(seen.back())) << "the last report is the whole";
+  EXPECT_GT(std::get<2>(seen.back()), 1u);
+
+  // A refusal: the child's own message and exit code, nothing written.
+  ImportOptions missing = o;
+  missing.dataset = "/nowhere";
+  std::string here_message;
+  try {
+    import_volume(in, dir.path("x.vol"), missing);
+  } catch (const Error& e) {
+    here_message = e.what();
+  }
+  ASSERT_FALSE(here_message.empty());
+  try {
+    import_volume_in_child(MATRYOSHKA_CLI, in, dir.path("x.vol"), missing, import_child_limits(missing, 60));
+    ADD_FAILURE() << "refused in this process, so in the child too";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.what(), here_message);
+    EXPECT_EQ(e.exit_code(), 1);
+  }
+  EXPECT_FALSE(fs::exists(dir.path("x.vol")));
+
+  // libhdf5 dereferences null on this file (fuzz/third-party-findings): a clean error here.
+  const std::string crasher = std::string(MATRYOSHKA_TEST_DATA) + "/../../fuzz/third-party-findings/hdf5/visit-null-read";
+  ASSERT_TRUE(fs::exists(crasher)) << crasher;
+  try {
+    import_volume_in_child(MATRYOSHKA_CLI, crasher, dir.path("crash.vol"), o, import_child_limits(o, 60));
+    ADD_FAILURE() << "libhdf5 crashes on " << crasher;
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("the HDF5 reader crashed on this file"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir.path("crash.vol")));
 }
 
 TEST(Hdf5Import, ConstantAndOddShapes) {

@@ -41,6 +41,43 @@ TEST(Isolation, CrashAndHangBecomeErrorsNamingTheFile) {
   EXPECT_NE(error_of({"/nonexistent/program"}, {}).find("cannot run"), std::string::npos);
 }
 
+// What import_volume_in_child reads back: stdout whole, stderr and fd 3 line by line (the last
+// line without its newline too), while the child still runs; 2 MB of stdout must not stall it
+// (a full pipe would, if it were read only at the end).
+TEST(Isolation, PipesCarryStdoutStderrAndFd3Lines) {
+  IsolationPipes pipes;
+  pipes.capture_stdout = true;
+  std::vector<std::string> err, three;
+  pipes.stderr_line = [&](const std::string& l) { err.push_back(l); };
+  pipes.fd3_line = [&](const std::string& l) { three.push_back(l); };
+  const int code = run_isolated({"/bin/sh", "-c",
+                                 "echo out; echo first >&2; printf '1 2 x\\n3 4 y' >&3; head -c 2000000 /dev/zero; "
+                                 "echo second >&2; exit 3"},
+                                "f", "lib", {}, &pipes);
+  EXPECT_EQ(code, 3);
+  ASSERT_EQ(pipes.stdout_text.size(), 4u + 2000000u);
+  EXPECT_EQ(pipes.stdout_text.substr(0, 4), "out\n");
+  EXPECT_EQ(err, (std::vector<std::string>{"first", "second"}));
+  EXPECT_EQ(three, (std::vector<std::string>{"1 2 x", "3 4 y"}));
+  // Without pipes, nothing is captured, and fd 3 is closed in the child even when the parent has one
+  // open (ctest does): the child inherits only stdin, stdout and stderr.
+  EXPECT_EQ(run_isolated({"/bin/sh", "-c", "echo x >&3"}, "f", "lib", {}), 2);
+}
+
+// A callback that throws (the Python caller pressed Ctrl-C) stops the child at once.
+TEST(Isolation, AThrowingCallbackKillsTheChild) {
+  IsolationPipes pipes;
+  pipes.fd3_line = [](const std::string&) { throw Error("cancelled"); };
+  const auto start = std::chrono::steady_clock::now();
+  try {
+    run_isolated({"/bin/sh", "-c", "echo go >&3; exec sleep 30"}, "f", "lib", {}, &pipes);
+    ADD_FAILURE() << "the callback's exception should propagate";
+  } catch (const Error& e) {
+    EXPECT_STREQ(e.what(), "cancelled");
+  }
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5.0);
+}
+
 TEST(Isolation, DataLimitStopsARunawayAllocation) {
 #if defined(__SANITIZE_ADDRESS__)
   GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";

@@ -443,6 +443,45 @@ TEST(OpenVdbImport, BoxSelectsAndPadsWithBackground) {
   EXPECT_NE(m.find("--bbox"), std::string::npos) << m;
 }
 
+// The child-process import that the CLI and the Python module use for OpenVDB: the OpenVDB
+// options (grid, a box with negative corners, output type, range, encoding) travel as flags and
+// give the same file bytes as in this process.
+TEST(OpenVdbImport, InAChildProcessAsInThisOne) {
+  ScratchDirectory dir;
+  const std::string in = dir.path("two.vdb");
+  auto values = scattered_grid<openvdb::FloatGrid>("values", 0.5f);
+  auto other = scattered_grid<openvdb::FloatGrid>("other", 0.0f);
+  write_grids(in, {values, other});
+  ImportOptions o;
+  o.format = ImportFormat::vdb;
+  o.grid = "values";
+  o.bbox = std::array<int64_t, 6>{-10, -2, -3, 12, 20, 9};
+  o.type = VoxelType::u8;
+  o.range = std::array<double, 2>{-100.25, 300.5};
+  o.brick_edge = 4;
+  o.encoding = BrickEncoding::zstd;
+  import_volume(in, dir.path("here.vol"), o);
+  const ImportReport r = import_volume_in_child(MATRYOSHKA_CLI, in, dir.path("child.vol"), o, import_child_limits(o, 60), 1);
+  auto bytes = [](const std::string& path) {
+    std::ifstream f(path, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(f), {});
+  };
+  EXPECT_EQ(bytes(dir.path("child.vol")), bytes(dir.path("here.vol")));
+  EXPECT_EQ(r.dims, (Dims{23, 23, 13}));
+  EXPECT_EQ(r.type, VoxelType::u8);
+  EXPECT_EQ(r.format, ImportFormat::vdb);
+  // Without a grid name the file's two grids are refused, in the child as here.
+  ImportOptions unnamed = o;
+  unnamed.grid.clear();
+  const std::string here = expect_refusal(in, dir.path("x.vol"), unnamed);
+  try {
+    import_volume_in_child(MATRYOSHKA_CLI, in, dir.path("x.vol"), unnamed, import_child_limits(unnamed, 60));
+    ADD_FAILURE() << "two grids and no name: refused";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.what(), here);
+  }
+}
+
 TEST(OpenVdbImport, QuantisationWithAndWithoutRange) {
   ScratchDirectory dir;
   const std::string in = dir.path("q.vdb");

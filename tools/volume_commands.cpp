@@ -1,6 +1,9 @@
 // generate, import, info.
+#include <unistd.h>
+
 #include <cstdio>
 #include <filesystem>
+#include <optional>
 
 #include "commands.h"
 #include "core/error.h"
@@ -8,6 +11,7 @@
 #include "core/memory_cap.h"
 #include "core/output_file.h"
 #include "core/parallel.h"
+#include "core/progress.h"
 #include "generate/procedural.h"
 #include "import/import.h"
 #include "volume/volume.h"
@@ -96,6 +100,7 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       int level = 3, threads = 0;
       bool magnitude = false, json = false, force = false, in_process = false;
       double time_limit = 3600;
+      int progress_fd = -1;
     };
     auto args = std::make_shared<Args>();
     sub->add_option("input", args->input, "Input file")->required();
@@ -116,6 +121,9 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
                     "vdb, hdf5: seconds the library's reader may take (it runs in a child process; 0 = no limit)")
         ->capture_default_str();
     sub->add_flag("--in-process", args->in_process, "vdb, hdf5: read in this process (no child, no limits)");
+    // How a parent (import_volume_in_child) hears this process's progress: "DONE TOTAL LABEL" lines.
+    sub->add_option("--progress-fd", args->progress_fd, "Write progress lines \"DONE TOTAL LABEL\" to this file descriptor")
+        ->group("");
     sub->add_option("--dataset", args->dataset, "hdf5: dataset path, e.g. /volumes/raw");
     sub->add_option("--order", args->order, "hdf5: zyx (last axis is x, default) | xyz (first axis is x)");
     sub->add_option("--index", args->index, "hdf5: index along the 4th axis of a 4D dataset");
@@ -150,18 +158,25 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       o.encoding = encoding_or_fail(args->encoding);
       o.zstd_level = args->level;
       // libhdf5 and OpenVDB are not hardened against hostile files: run their import in a child
-      // (this command again, with --in-process) so a crash or hang there is a clean error.
+      // (this program again, with --in-process) so a crash or hang there is a clean error.
       const ImportFormat actual = o.format == ImportFormat::automatic ? detect_import_format(args->input) : o.format;
-      if (!args->in_process && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5) && !command_line().empty()) {
-        std::vector<std::string> child = command_line();
-        child[0] = "/proc/self/exe";
-        child.push_back("--in-process");
-        IsolationLimits limits;
-        limits.seconds = args->time_limit;
-        limits.data_bytes = std::max<uint64_t>(available_memory_bytes(), 2 * args->memory) + (1ull << 30);
-        return run_isolated(child, args->input, actual == ImportFormat::vdb ? "OpenVDB" : "HDF5", limits);
+      ImportReport r;
+      if (!args->in_process && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5)) {
+        r = import_volume_in_child("/proc/self/exe", args->input, args->output, o,
+                                   import_child_limits(o, args->time_limit), args->threads);
+      } else {
+        std::optional<Progress::ObserverScope> report_progress;
+        if (args->progress_fd >= 0) {
+          const int fd = args->progress_fd;
+          report_progress.emplace([fd](const std::string& label, uint64_t done, uint64_t total) {
+            const std::string line = std::to_string(done) + " " + std::to_string(total) + " " + label + "\n";
+            if (::write(fd, line.data(), line.size()) < 0) {
+              // The parent is gone or stopped listening; the import's outcome still reaches it.
+            }
+          });
+        }
+        r = import_volume(args->input, args->output, o);
       }
-      const ImportReport r = import_volume(args->input, args->output, o);
       if (args->json) {
         print_json({{"input", r.input}, {"output", r.output}, {"format", import_format_name(r.format)},
                     {"dims", {r.dims[0], r.dims[1], r.dims[2]}}, {"type", voxel_type_name(r.type)},

@@ -165,3 +165,24 @@ def test_generate_matches_the_cli(tmp_path, cli):
     assert (tmp_path / "py.vol").read_bytes() == (tmp_path / "cli.vol").read_bytes()
     with pytest.raises(ValueError, match="unknown field"):
         mk.generate(str(tmp_path / "x.vol"), "cube")
+
+
+def test_hdf5_import_runs_in_a_child_process(tmp_path):
+    """libhdf5 can crash on a hostile file: import_file reads HDF5 in a child process (the CLI's
+    executable), so a crash is an exception, not the end of Python; a good file gives the bytes it
+    gives in this process, and the child's progress reaches the callback."""
+    source = os.path.join(os.path.dirname(__file__), "..", "..", "fuzz")
+    seed = os.path.join(source, "corpus", "hdf5", "f32.h5")  # written by libhdf5 (fuzz/fuzz_hdf5.cpp)
+    calls = []
+    report = mk.import_file(seed, str(tmp_path / "child.vol"), brick=8,
+                            progress=lambda label, done, total: calls.append((label, done, total)))
+    mk.import_file(seed, str(tmp_path / "here.vol"), brick=8, isolate=False)
+    assert (tmp_path / "child.vol").read_bytes() == (tmp_path / "here.vol").read_bytes()
+    assert report["dims"] == (4, 3, 5) and report["type"] == "f32" and report["format"] == "hdf5"
+    assert calls and calls[-1][0].startswith("import ") and calls[-1][1] == calls[-1][2]
+    crasher = os.path.join(source, "third-party-findings", "hdf5", "visit-null-read")
+    with pytest.raises(mk.Error, match="the HDF5 reader crashed on this file"):
+        mk.import_file(crasher, str(tmp_path / "crash.vol"), format="hdf5")
+    assert not (tmp_path / "crash.vol").exists()
+    with pytest.raises(mk.Error, match="no dataset|not found|nowhere"):
+        mk.import_file(seed, str(tmp_path / "x.vol"), dataset="/nowhere")

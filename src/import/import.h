@@ -5,9 +5,11 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
+#include "core/isolation.h"
 #include "volume/volume_writer.h"
 
 namespace matryoshka {
@@ -66,6 +68,21 @@ struct ImportReport {
 };
 
 ImportReport import_volume(const std::string& input, const std::string& output, const ImportOptions& options);
+
+// import_volume in a child process under `limits` (core/isolation.h), for readers that can crash
+// or hang on hostile files (libhdf5, OpenVDB): `program` is the matryoshka executable, run as
+// `program` + import_arguments(...). A crash, hang or error there is an Error naming the file
+// (the child's own message and exit code when it has one); the child's progress drives a
+// Progress meter on the calling thread. `options.statistics` is not filled in (another process).
+ImportReport import_volume_in_child(const std::string& program, const std::string& input, const std::string& output,
+                                    const ImportOptions& options, const IsolationLimits& limits, int threads = 0);
+// The limits `import` gives its child: `seconds` of wall clock (0 = none) and a data limit past
+// what the budget and this machine's free memory can explain (a runaway allocation, not a big file).
+IsolationLimits import_child_limits(const ImportOptions& options, double seconds);
+// The `import` command line (after the program name) that runs `options` in this process with a
+// JSON report on stdout and progress lines "DONE TOTAL LABEL" on fd 3.
+std::vector<std::string> import_arguments(const std::string& input, const std::string& output,
+                                          const ImportOptions& options, int threads = 0);
 
 // Importer entry points (one per format, in <format>_import.cpp).
 void import_raw(const std::string& input, const std::string& output, const ImportOptions& options);
