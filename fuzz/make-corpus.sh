@@ -7,7 +7,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cli="$1/matryoshka"
 fuzz="$2"
 c="$here/corpus"
-rm -rf "$c" && mkdir -p "$c"/{volume,tree,nrrd,voreen,scene,cli,vdb,hdf5}
+rm -rf "$c" && mkdir -p "$c"/{volume,tree,nrrd,voreen,scene,cli,vdb,hdf5,view}
 t="$(mktemp -d)" && trap 'rm -rf "$t"' EXIT
 
 # Volumes: every type, raw and zstd, one brick and several, a one-voxel volume.
@@ -32,6 +32,11 @@ printf 'NRRD0004\ntype: float\ndimension: 3\nsizes: 8 4 2\nencoding: raw\nendian
 # Voreen .dat headers naming data.raw.
 printf 'ObjectFileName: data.raw\nResolution: 16 8 4\nSliceThickness: 1 1 2\nFormat: UCHAR\n' > "$c/voreen/uchar.dat"
 printf 'ObjectFileName: data.raw\nResolution: 4 4 4\nSliceThickness: 0.5 0.5 0.5\nFormat: USHORT\n' > "$c/voreen/ushort.dat"
+
+# Viewer messages (WebSocket text, as the page sends them) and a bare state (/frame.png?state=).
+printf '%s' '{"type":"state","seq":7,"interactive":true,"state":{"azimuth":120.5,"elevation":-30,"zoom":2.5,"width":640,"height":360,"method":"exact"}}' > "$c/view/drag.json"
+printf '%s' '{"type":"state","seq":8,"state":{"surfaces":[{"isovalue":56,"color":[1,0.5,0.25],"opacity":0.3},{"isovalue":120,"opacity":1}],"method":"march"}}' > "$c/view/surfaces.json"
+printf '%s' '{"azimuth":-400,"elevation":90,"zoom":0.001,"frame":3,"surfaces":[{"isovalue":-1e300}]}' > "$c/view/state.json"
 
 # Scenes.
 cat > "$c/scene/full.json" <<'JSON'

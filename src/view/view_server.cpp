@@ -486,30 +486,16 @@ int callback(lws* wsi, lws_callback_reasons reason, void* user, void* in, size_t
       } else {
         uint64_t seq = 0;
         try {
-          const nlohmann::json m = nlohmann::json::parse(c->rx);
-          if (!m.is_object() || !m.contains("type") || !m["type"].is_string())
-            throw Error("message: expected {\"type\": \"state\", \"seq\": N, \"state\": {...}}", 2);
-          if (m.contains("seq")) {
-            if (!m["seq"].is_number_unsigned() && !(m["seq"].is_number_integer() && m["seq"].get<int64_t>() >= 0))
-              throw Error("message: 'seq' must be a whole number >= 0", 2);
-            seq = m["seq"].get<uint64_t>();
-          }
-          if (m["type"] != "state") throw Error("message: unknown type (expected \"state\")", 2);
-          if (!m.contains("state")) throw Error("message: 'state' is missing", 2);
-          ViewState next = c->requested;
-          apply_view_state(m["state"], next, server->options.limits);
-          const bool interactive = m.contains("interactive") && m["interactive"].is_boolean() && m["interactive"].get<bool>();
-          c->requested = next;
+          ViewMessage m = parse_view_message(c->rx, c->requested, server->options.limits, seq);
+          c->requested = m.state;
           {
             std::lock_guard<std::mutex> lock(c->mutex);
-            c->pending = std::move(next);
-            c->pending_seq = seq;
-            c->pending_interactive = interactive;
+            c->pending = std::move(m.state);
+            c->pending_seq = m.seq;
+            c->pending_interactive = m.interactive;
             c->has_pending = true;  // replaces any state the worker has not picked up: latest wins
           }
           c->wakeup.notify_one();
-        } catch (const nlohmann::json::exception&) {
-          c->push_error("message: not valid JSON", seq, false);
         } catch (const std::exception& e) {
           c->push_error(e.what(), seq, false);
         }

@@ -87,6 +87,40 @@ void apply_view_state_text(const std::string& text, ViewState& state, const View
   apply_view_state(j, state, limits);
 }
 
+namespace {
+
+ViewMessage parse_message(const nlohmann::json& m, const ViewState& current, const ViewLimits& limits, uint64_t& seq) {
+  if (!m.is_object() || !m.contains("type") || !m.at("type").is_string())
+    throw Error("message: expected {\"type\": \"state\", \"seq\": N, \"state\": {...}}", 2);
+  if (m.contains("seq")) {
+    if (!m.at("seq").is_number_unsigned() && !(m.at("seq").is_number_integer() && m.at("seq").get<int64_t>() >= 0))
+      throw Error("message: 'seq' must be a whole number >= 0", 2);
+    seq = m.at("seq").get<uint64_t>();
+  }
+  if (m.at("type") != "state") throw Error("message: unknown type (expected \"state\")", 2);
+  if (!m.contains("state")) throw Error("message: 'state' is missing", 2);
+  ViewMessage out;
+  out.seq = seq;
+  out.state = current;  // apply_view_state leaves it as it was when it throws
+  apply_view_state(m.at("state"), out.state, limits);
+  out.interactive = m.contains("interactive") && m.at("interactive").is_boolean() && m.at("interactive").get<bool>();
+  return out;
+}
+
+}  // namespace
+
+ViewMessage parse_view_message(const std::string& text, const ViewState& current, const ViewLimits& limits,
+                               uint64_t& seq) {
+  seq = 0;
+  if (text.size() > limits.max_message_bytes)
+    throw Error("message refused: text JSON of at most " + std::to_string(limits.max_message_bytes) + " bytes expected", 2);
+  try {
+    return parse_message(nlohmann::json::parse(text), current, limits, seq);
+  } catch (const nlohmann::json::exception&) {
+    throw Error("message: not valid JSON", 2);
+  }
+}
+
 nlohmann::json view_state_to_json(const ViewState& s) {
   nlohmann::json surfaces = nlohmann::json::array();
   for (const Surface& x : s.surfaces)

@@ -31,6 +31,17 @@ void apply_view_state(const nlohmann::json& j, ViewState& state, const ViewLimit
 // Parses JSON text as apply_view_state does, refusing text over the message limit first.
 void apply_view_state_text(const std::string& text, ViewState& state, const ViewLimits& limits = {});
 
+// One text message from the page over the WebSocket: {"type": "state", "seq": N, "state": {...},
+// "interactive": true|false} with `state` a partial update of `current`. Throws Error (exit code
+// 2) saying what is wrong; `seq` is set as soon as it is read, so a refusal can carry it.
+struct ViewMessage {
+  uint64_t seq = 0;
+  ViewState state;           // `current` with the message's fields applied
+  bool interactive = false;  // a drag in progress: the server may answer at a lower quality
+};
+ViewMessage parse_view_message(const std::string& text, const ViewState& current, const ViewLimits& limits,
+                               uint64_t& seq);
+
 // The state as the page and window.viewer.state() see it: {azimuth, elevation, zoom, width, height,
 // method, surfaces: [{isovalue, color: [r,g,b], opacity}]}.
 nlohmann::json view_state_to_json(const ViewState& state);

@@ -67,6 +67,45 @@ TEST(ViewState, NamesTheFieldInItsError) {
   }
 }
 
+// The WebSocket message around a state: its seq and interactive flag, a partial update of the
+// connection's state, and refusals (exit code 2) that still carry the seq when it was readable.
+TEST(ViewState, MessagesCarrySeqAndRefusalsKeepIt) {
+  ViewState current;
+  current.surfaces.push_back(Surface{});
+  uint64_t seq = 99;
+  const ViewMessage m = parse_view_message(
+      R"({"type":"state","seq":12,"interactive":true,"state":{"azimuth":-20,"width":300}})", current, {}, seq);
+  EXPECT_EQ(seq, 12u);
+  EXPECT_EQ(m.seq, 12u);
+  EXPECT_TRUE(m.interactive);
+  EXPECT_EQ(m.state.azimuth, -20);
+  EXPECT_EQ(m.state.width, 300u);
+  EXPECT_EQ(m.state.height, current.height);
+  EXPECT_EQ(m.state.surfaces.size(), 1u);
+  auto refusal = [&](const std::string& text, uint64_t expected_seq) {
+    uint64_t s = 1234;
+    try {
+      parse_view_message(text, current, {}, s);
+    } catch (const Error& e) {
+      EXPECT_EQ(e.exit_code(), 2) << text;
+      EXPECT_EQ(s, expected_seq) << text;
+      return std::string(e.what());
+    }
+    ADD_FAILURE() << "accepted: " << text;
+    return std::string();
+  };
+  EXPECT_EQ(refusal("{", 0), "message: not valid JSON");
+  EXPECT_NE(refusal("[1]", 0).find("expected {"), std::string::npos);
+  EXPECT_NE(refusal(R"({"type":"state","seq":-1,"state":{}})", 0).find("'seq'"), std::string::npos);
+  EXPECT_NE(refusal(R"({"type":"frame","seq":3,"state":{}})", 3).find("unknown type"), std::string::npos);
+  EXPECT_NE(refusal(R"({"type":"state","seq":4})", 4).find("'state' is missing"), std::string::npos);
+  EXPECT_NE(refusal(R"({"type":"state","seq":5,"state":{"zoom":0}})", 5).find("'zoom'"), std::string::npos);
+  ViewLimits small;
+  small.max_message_bytes = 16;
+  uint64_t s = 0;
+  EXPECT_THROW(parse_view_message(R"({"type":"state","state":{}})", current, small, s), Error);
+}
+
 TEST(ViewState, StraightDownIsNudgedOffTheUpVector) {
   ViewState s;
   apply_view_state(nlohmann::json{{"elevation", 90}}, s);
