@@ -515,6 +515,20 @@ TEST(Hdf5Import, SpacingAndOriginAttributes) {
   EXPECT_EQ(pmd.dims, (Dims{4, 5, 6}));
 }
 
+// Imports `dataset` of `in` to `out` (replaced) in bricks of 8 under `budget`; what it measured.
+ImportStatistics import_measured(const std::string& in, const std::string& out, const std::string& dataset, bool xyz,
+                                 uint64_t budget) {
+  ImportOptions o = dataset_options(dataset);
+  o.order_xyz = xyz;
+  o.brick_edge = 8;
+  o.memory_budget = budget;
+  ImportStatistics stats;
+  o.statistics = &stats;
+  fs::remove(out);
+  import_hdf5(in, out, o);
+  return stats;
+}
+
 // A dataset 15x the budget, chunked: the importer must stay within the budget (its own counter of
 // peak buffer bytes, HDF5's chunk and conversion buffers included) and equal the reference.
 TEST(Hdf5Import, BudgetFarBelowTheDataset) {
@@ -538,27 +552,15 @@ TEST(Hdf5Import, BudgetFarBelowTheDataset) {
   for (const char* name : {"/chunked", "/contiguous", "/one_chunk"})
     for (bool xyz : {false, true}) {
       SCOPED_TRACE(std::string(name) + (xyz ? " xyz" : " zyx"));
-      ImportOptions o = dataset_options(name);
-      o.order_xyz = xyz;
-      o.brick_edge = 8;
-      o.memory_budget = budget;
-      ImportStatistics stats;
-      o.statistics = &stats;
       const std::string out = dir.path("small.vol");
-      fs::remove(out);
-      import_hdf5(in, out, o);
+      const ImportStatistics stats = import_measured(in, out, name, xyz, budget);
       EXPECT_LE(stats.peak_buffer_bytes, budget);
       EXPECT_GT(stats.peak_buffer_bytes, budget / 4) << "the budget should be put to use";
       EXPECT_GE(stats.reads, 16u);
       Volume small(out);
       expect_volume_equals(small, reference, {128, 96, 80}, xyz);
       // The default budget reads it in one or two slabs and must give the same file contents.
-      ImportOptions big = o;
-      ImportStatistics big_stats;
-      big.memory_budget = 1ull << 30;
-      big.statistics = &big_stats;
-      fs::remove(dir.path("big.vol"));
-      import_hdf5(in, dir.path("big.vol"), big);
+      const ImportStatistics big_stats = import_measured(in, dir.path("big.vol"), name, xyz, 1ull << 30);
       EXPECT_LT(big_stats.reads, stats.reads);
       EXPECT_EQ(all_voxels(Volume(dir.path("big.vol"))), all_voxels(small));
     }
@@ -616,15 +618,8 @@ TEST(Hdf5Import, ManySmallChunksAreReadInBoundedPieces) {
   for (uint64_t budget : {uint64_t(256) << 10, uint64_t(64) << 20})
     for (bool xyz : {false, true}) {
       SCOPED_TRACE("budget " + std::to_string(budget) + (xyz ? " xyz" : " zyx"));
-      ImportOptions o = dataset_options("/deep");
-      o.order_xyz = xyz;
-      o.brick_edge = 8;
-      o.memory_budget = budget;
-      ImportStatistics stats;
-      o.statistics = &stats;
       const std::string out = dir.path("deep.vol");
-      fs::remove(out);
-      import_hdf5(in, out, o);
+      const ImportStatistics stats = import_measured(in, out, "/deep", xyz, budget);
       EXPECT_LE(stats.peak_buffer_bytes, budget);
       EXPECT_GE(stats.most_chunks_per_read, 1u);
       EXPECT_LE(stats.most_chunks_per_read, budget < (1u << 20) ? 4u : 256u);
