@@ -64,6 +64,25 @@ TEST(Isolation, PipesCarryStdoutStderrAndFd3Lines) {
   EXPECT_EQ(run_isolated({"/bin/sh", "-c", "echo x >&3"}, "f", "lib", {}), 2);
 }
 
+// Whatever the child writes, what is kept stays bounded: lines are cut at 64 KB, stdout at 16 MB.
+TEST(Isolation, PipedOutputIsBounded) {
+  IsolationPipes pipes;
+  pipes.capture_stdout = true;
+  std::vector<size_t> lines;
+  pipes.stderr_line = [&](const std::string& l) { lines.push_back(l.size()); };
+  EXPECT_EQ(run_isolated({"/bin/sh", "-c", "head -c 200000 /dev/zero | tr '\\0' a >&2; head -c 20000000 /dev/zero"},
+                         "f", "lib", {}, &pipes),
+            0);
+  EXPECT_EQ(pipes.stdout_text.size(), size_t(16) << 20);
+  size_t total = 0;
+  for (size_t n : lines) {
+    EXPECT_LE(n, size_t(64) << 10);
+    total += n;
+  }
+  EXPECT_GE(lines.size(), 3u);
+  EXPECT_LE(total, 200000u);
+}
+
 // A callback that throws (the Python caller pressed Ctrl-C) stops the child at once.
 TEST(Isolation, AThrowingCallbackKillsTheChild) {
   IsolationPipes pipes;

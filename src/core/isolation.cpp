@@ -36,8 +36,10 @@ constexpr bool kAddressSanitizer = false;
 
 namespace {
 
-// The read end of one pipe from the child, split into lines for a callback (or kept whole).
+// The read end of one pipe from the child, split into lines for a callback (or kept whole). Both
+// are bounded, whatever the child writes: a line is cut at kLineBytes, stdout kept to kWholeBytes.
 struct PipeReader {
+  static constexpr size_t kLineBytes = 64 << 10, kWholeBytes = 16 << 20;
   int fd = -1;
   std::string pending;
   std::string* whole = nullptr;                          // stdout: kept as it is
@@ -50,13 +52,18 @@ struct PipeReader {
       if (n == 0) return false;
       if (n < 0) return errno == EAGAIN || errno == EINTR;
       if (whole) {
-        whole->append(buffer, size_t(n));
+        whole->append(buffer, std::min(size_t(n), kWholeBytes - std::min(kWholeBytes, whole->size())));
         continue;
       }
       pending.append(buffer, size_t(n));
       for (size_t end; (end = pending.find('\n')) != std::string::npos;) {
         const std::string text = pending.substr(0, end);
         pending.erase(0, end + 1);
+        (*line)(text);
+      }
+      if (pending.size() > kLineBytes) {
+        const std::string text = pending.substr(0, kLineBytes);
+        pending.clear();
         (*line)(text);
       }
     }
