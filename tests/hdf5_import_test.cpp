@@ -20,6 +20,7 @@
 
 #include "core/error.h"
 #include "core/progress.h"
+#include "core/sanitizers.h"
 #include "import/import.h"
 #include "test_support.h"
 #include "volume/volume.h"
@@ -639,13 +640,8 @@ TEST(Hdf5Import, ManySmallChunksAreReadInBoundedPieces) {
   EXPECT_GE(stats.reads, 3u * 3 * 2048 / 256);
   expect_volume_equals(Volume(dir.path("wide.vol")), std::vector<double>(wide_data.begin(), wide_data.end()),
                        {6, 6, 4096}, false);
-#if defined(__SANITIZE_ADDRESS__)
-  GTEST_SKIP() << "ASan build: its quarantine and shadow memory make resident bytes meaningless";
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-  GTEST_SKIP() << "ASan build: its quarantine and shadow memory make resident bytes meaningless";
-#endif
-#endif
+  if (kAddressSanitizer)
+    GTEST_SKIP() << "ASan build: its quarantine and shadow memory make resident bytes meaningless";
   // The output is 0.6 MB and the window smaller; without the cut HDF5 alone took ~120 MB.
   EXPECT_LT(peak - std::min(peak, before), uint64_t(48) << 20) << "peak " << peak << " before " << before;
 }

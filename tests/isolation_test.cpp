@@ -9,6 +9,7 @@
 
 #include "core/error.h"
 #include "core/isolation.h"
+#include "core/sanitizers.h"
 #include "test_support.h"
 
 namespace matryoshka {
@@ -98,13 +99,8 @@ TEST(Isolation, AThrowingCallbackKillsTheChild) {
 }
 
 TEST(Isolation, DataLimitStopsARunawayAllocation) {
-#if defined(__SANITIZE_ADDRESS__)
-  GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-  GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";
-#endif
-#endif
+  if (kAddressSanitizer)
+    GTEST_SKIP() << "ASan build: run_isolated sets no data limit (ASan's shadow memory would hit it)";
   IsolationLimits limits;
   limits.data_bytes = 64ull << 20;
   // dd allocates its 1 GiB block buffer up front: refused under a 64 MiB data limit.

@@ -42,8 +42,6 @@ void add_render_flags(CLI::App* subcommand, RenderFlags& flags);
 RenderJob render_job_from_flags(const RenderFlags& flags);  // throws Error (exit code 2) on bad flags
 
 void register_commands(CLI::App& app, CommandSet& commands);
-// The process's command line as main() received it (import re-runs itself in a child with it).
-std::vector<std::string>& command_line();
 void register_volume_commands(CLI::App& app, CommandSet& commands);
 void register_tree_commands(CLI::App& app, CommandSet& commands);
 void register_render_commands(CLI::App& app, CommandSet& commands);

@@ -12,7 +12,6 @@
 int main(int argc, char** argv) {
   using namespace matryoshka;
   install_interrupt_cleanup();
-  command_line().assign(argv, argv + argc);
   CLI::App app{"matryoshka: out-of-core isosurface raytracing of structured volumes"};
   app.require_subcommand(1);
   app.set_help_all_flag("--help-all", "Print help for every subcommand");

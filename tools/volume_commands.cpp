@@ -7,8 +7,6 @@
 
 #include "commands.h"
 #include "core/error.h"
-#include "core/isolation.h"
-#include "core/memory_cap.h"
 #include "core/output_file.h"
 #include "core/parallel.h"
 #include "core/progress.h"
@@ -18,11 +16,6 @@
 #include "volume/volume_info.h"
 
 namespace matryoshka {
-
-std::vector<std::string>& command_line() {
-  static std::vector<std::string> line;
-  return line;
-}
 
 namespace {
 

@@ -17,22 +17,9 @@
 #include <thread>
 
 #include "core/error.h"
+#include "core/sanitizers.h"
 
 namespace matryoshka {
-
-namespace {
-#if defined(__SANITIZE_ADDRESS__)
-constexpr bool kAddressSanitizer = true;
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-constexpr bool kAddressSanitizer = true;
-#else
-constexpr bool kAddressSanitizer = false;
-#endif
-#else
-constexpr bool kAddressSanitizer = false;
-#endif
-}  // namespace
 
 namespace {
 
