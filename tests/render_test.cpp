@@ -380,6 +380,65 @@ TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
   EXPECT_GT(checked, 300);
 }
 
+// The shading gradients: at every corner of every cell, the central difference of the voxels
+// around it (one-sided at the volume's faces, zero across an axis one voxel thick), as a plain
+// loop over Volume::voxel computes it. Small bricks and odd sizes put most 4x4x4 blocks across
+// bricks, where the shader copies the block in runs, one brick lookup each.
+TEST(Render, ShadingGradientsAreCentralDifferencesAcrossBricksAndFaces) {
+  ScratchDirectory dir;
+  std::mt19937 random(7);
+  for (const VoxelType type : {VoxelType::u8, VoxelType::f32})
+    for (const Dims dims : {Dims{13, 10, 9}, Dims{6, 1, 5}}) {
+      VolumeDescription d;
+      d.dims = dims;
+      d.type = type;
+      d.brick_edge = 4;
+      const std::string path = dir.path("gradients.vol");
+      std::filesystem::remove(path);
+      {
+        const uint64_t n = dims[0] * dims[1] * dims[2];
+        VolumeWriter w(path, d);
+        if (type == VoxelType::u8) {
+          std::vector<uint8_t> voxels(n);
+          for (uint8_t& v : voxels) v = uint8_t(random() % 256);
+          w.write_slices(voxels.data(), dims[2]);
+        } else {
+          std::vector<float> voxels(n);
+          for (float& v : voxels) v = float(int(random() % 2001) - 1000) / 7.0f;
+          w.write_slices(voxels.data(), dims[2]);
+        }
+        w.finish();
+      }
+      const Volume volume(path);
+      Scene scene;
+      const Camera camera = make_camera(scene.camera, volume.dims(), volume.header().spacing);
+      const Dims cells = volume.cell_dims();
+      dispatch_voxel_type(type, [&](auto tag) {
+        CellShader<decltype(tag)> shader(volume, camera, scene);
+        for (uint64_t z = 0; z < cells[2]; ++z)
+          for (uint64_t y = 0; y < cells[1]; ++y)
+            for (uint64_t x = 0; x < cells[0]; ++x) {
+              shader.load(uint32_t(x), uint32_t(y), uint32_t(z), 0);
+              const Vec3* g = shader.corner_gradients();
+              for (int k = 0; k < 8; ++k) {
+                const uint64_t c[3] = {x + (k & 1), y + ((k >> 1) & 1), z + (k >> 2)};
+                double expected[3];
+                for (int a = 0; a < 3; ++a) {
+                  uint64_t lo[3] = {c[0], c[1], c[2]}, hi[3] = {c[0], c[1], c[2]};
+                  lo[a] = c[a] > 0 ? c[a] - 1 : 0;
+                  hi[a] = c[a] + 1 < dims[a] ? c[a] + 1 : c[a];
+                  const double span = double(hi[a] - lo[a]);
+                  expected[a] = span > 0 ? (volume.voxel(hi[0], hi[1], hi[2]) - volume.voxel(lo[0], lo[1], lo[2])) / span : 0;
+                }
+                ASSERT_EQ(g[k].x, expected[0]) << x << " " << y << " " << z << " corner " << k;
+                ASSERT_EQ(g[k].y, expected[1]) << x << " " << y << " " << z << " corner " << k;
+                ASSERT_EQ(g[k].z, expected[2]) << x << " " << y << " " << z << " corner " << k;
+              }
+            }
+      });
+    }
+}
+
 // Quantized data whose isovalue is a stored value has plateaus: here 127 for x < 9, 128 on
 // x = 9, 129 beyond, so at q = 128 the first surface a +x ray meets is the plane x = 9,
 // a face between cells. The ray enters the cell beyond that face a rounding error inside it,

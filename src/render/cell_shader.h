@@ -89,7 +89,9 @@ class CellShader {
   // in memory, so without them every cell waits for its voxels. Raw bricks only (a compressed
   // brick is decoded on demand anyway); nothing is read, so a wrong guess costs only bandwidth.
   void prefetch_corners(uint32_t x, uint32_t y, uint32_t z) const { prefetch_rows(x, y, z, 0, 2); }
-  void prefetch_gradient_block(const uint32_t cell[3]) const { prefetch_rows(cell[0], cell[1], cell[2], -1, 3); }
+  void prefetch_gradient_block(const uint32_t cell[3]) const {
+    if (!prefetch_rows(cell[0], cell[1], cell[2], -1, 3)) prefetch_block_across_bricks(cell[0], cell[1], cell[2]);
+  }
 
   // What load() computes for a cell, kept so the cell can be made current again without reading
   // its voxels (pixel batches shade cells after the next ones were loaded).
@@ -230,28 +232,59 @@ class CellShader {
     return result;
   }
 
+  // The central differences at the current cell's 8 corners, in index units (what gradient()
+  // interpolates); public so tests can hold them to a plain loop over Volume::voxel.
+  const Vec3* corner_gradients() {
+    if (!gradients_ready_) compute_gradients();
+    return corner_gradient_;
+  }
+
   const Dims& cells() const { return cells_; }
   const Trilinear& field() const { return trilinear_; }
   const uint32_t* cell() const { return cell_; }
 
  private:
   // Prefetches rows [from, to) of slices [from, to) around the cell's corner (x, y, z), clamped to
-  // its brick, each row from voxel x - 1 to x + 2.
-  void prefetch_rows(uint32_t x, uint32_t y, uint32_t z, int from, int to) const {
+  // its brick, each row from voxel x - 1 to x + 2. False when the rows leave the brick (and the
+  // caller may want prefetch_block_across_bricks) or the brick is not raw.
+  bool prefetch_rows(uint32_t x, uint32_t y, uint32_t z, int from, int to) const {
     const Volume& v = accessor_.volume();
     const BrickGrid& g = v.grid();
     const uint64_t bx = g.brick_of(0, x), by = g.brick_of(1, y), bz = g.brick_of(2, z);
     const uint8_t* base = v.raw_brick_address(g.index(bx, by, bz));
-    if (!base) return;
+    if (!base) return false;
     const std::array<uint32_t, 3> e = g.extent(bx, by, bz);
     const int64_t lx = int64_t(x - (bx << g.shift)), ly = int64_t(y - (by << g.shift)), lz = int64_t(z - (bz << g.shift));
     const int64_t x0 = std::max<int64_t>(0, lx - 1), x1 = std::min<int64_t>(int64_t(e[0]) - 1, lx + 2);
     const uint64_t row = uint64_t(e[0]) * sizeof(T), slice = row * e[1];
-    for (int64_t k = std::max<int64_t>(0, lz + from); k < std::min<int64_t>(int64_t(e[2]), lz + to); ++k)
-      for (int64_t j = std::max<int64_t>(0, ly + from); j < std::min<int64_t>(int64_t(e[1]), ly + to); ++j) {
+    const int64_t k0 = std::max<int64_t>(0, lz + from), k1 = std::min<int64_t>(int64_t(e[2]), lz + to);
+    const int64_t j0 = std::max<int64_t>(0, ly + from), j1 = std::min<int64_t>(int64_t(e[1]), ly + to);
+    for (int64_t k = k0; k < k1; ++k)
+      for (int64_t j = j0; j < j1; ++j) {
         const uint8_t* r = base + uint64_t(k) * slice + uint64_t(j) * row;
         __builtin_prefetch(r + uint64_t(x0) * sizeof(T));
         __builtin_prefetch(r + uint64_t(x1) * sizeof(T) + sizeof(T) - 1);
+      }
+    return x0 == lx - 1 && x1 == lx + 2 && k0 == lz + from && k1 == lz + to && j0 == ly + from && j1 == ly + to;
+  }
+  // The 4x4x4 block around cell (x, y, z) where it leaves the cell's brick (a sixth of the cells
+  // with 32-voxel bricks): each of its 16 rows' two ends in the brick that holds it.
+  void prefetch_block_across_bricks(uint32_t x, uint32_t y, uint32_t z) const {
+    const Volume& v = accessor_.volume();
+    const BrickGrid& g = v.grid();
+    auto clamped = [&](int a, int64_t c) { return uint64_t(std::clamp<int64_t>(c, 0, int64_t(dims_[a]) - 1)); };
+    for (int k = -1; k < 3; ++k)
+      for (int j = -1; j < 3; ++j) {
+        const uint64_t vz = clamped(2, int64_t(z) + k), vy = clamped(1, int64_t(y) + j);
+        const uint64_t bz = g.brick_of(2, vz), by = g.brick_of(1, vy);
+        for (const int64_t end : {int64_t(x) - 1, int64_t(x) + 2}) {
+          const uint64_t vx = clamped(0, end), bx = g.brick_of(0, vx);
+          const uint8_t* base = v.raw_brick_address(g.index(bx, by, bz));
+          if (!base) continue;
+          const std::array<uint32_t, 3> e = g.extent(bx, by, bz);
+          const uint64_t offset = ((vz - (bz << g.shift)) * e[1] + (vy - (by << g.shift))) * e[0] + (vx - (bx << g.shift));
+          __builtin_prefetch(base + offset * sizeof(T));
+        }
       }
   }
 
@@ -298,35 +331,39 @@ class CellShader {
           for (int i = 0; i < 4; ++i) block[k][j][i] = Value(v[i]);
         }
     } else {
-      // The block straddles bricks (a quarter of the cells, with 32-voxel bricks) or the volume's
+      // The block straddles bricks (a sixth of the cells, with 32-voxel bricks) or the volume's
       // faces: per axis, each of the 4 coordinates (clamped onto the volume) has its brick and
-      // its offset in it, and each row of 4 looks its brick up once unless it crosses into the next.
+      // its offset in it; the block is then copied in runs that lie in one brick per axis (at
+      // most 2 x 2 x 2 of them), one brick lookup each.
       const BrickGrid& g = accessor_.volume().grid();
       const int64_t start[3] = {x0, y0, z0};
       uint64_t brick[3][4], local[3][4];
-      for (int a = 0; a < 3; ++a)
+      int cut[3][5], runs[3];  // axis a's runs: coordinates [cut[a][r], cut[a][r + 1])
+      for (int a = 0; a < 3; ++a) {
+        runs[a] = 0;
+        cut[a][0] = 0;
         for (int m = 0; m < 4; ++m) {
           const uint64_t v = uint64_t(std::clamp<int64_t>(start[a] + m, 0, int64_t(dims_[a]) - 1));
           brick[a][m] = g.brick_of(a, v);
           local[a][m] = v - (brick[a][m] << g.shift);
+          if (m > 0 && brick[a][m] != brick[a][m - 1]) cut[a][++runs[a]] = m;
         }
-      for (int k = 0; k < 4; ++k)
-        for (int j = 0; j < 4; ++j) {
-          uint64_t current = ~0ull;
-          const T* data = nullptr;
-          uint64_t row = 0, slice = 0;
-          for (int i = 0; i < 4; ++i) {
-            const uint64_t index = g.index(brick[0][i], brick[1][j], brick[2][k]);
-            if (index != current) {
-              const BrickView& view = accessor_.get(index);
-              current = index;
-              data = reinterpret_cast<const T*>(view.data);
-              row = view.extent[0];
-              slice = uint64_t(view.extent[0]) * view.extent[1];
-            }
-            block[k][j][i] = Value(data[local[2][k] * slice + local[1][j] * row + local[0][i]]);
+        cut[a][++runs[a]] = 4;
+      }
+      for (int rz = 0; rz < runs[2]; ++rz)
+        for (int ry = 0; ry < runs[1]; ++ry)
+          for (int rx = 0; rx < runs[0]; ++rx) {
+            const int i0 = cut[0][rx], i1 = cut[0][rx + 1], j0 = cut[1][ry], j1 = cut[1][ry + 1];
+            const int k0 = cut[2][rz], k1 = cut[2][rz + 1];
+            const BrickView& view = accessor_.get(g.index(brick[0][i0], brick[1][j0], brick[2][k0]));
+            const T* data = reinterpret_cast<const T*>(view.data);
+            const uint64_t row = view.extent[0], slice = uint64_t(view.extent[0]) * view.extent[1];
+            for (int k = k0; k < k1; ++k)
+              for (int j = j0; j < j1; ++j) {
+                const T* r = data + local[2][k] * slice + local[1][j] * row;
+                for (int i = i0; i < i1; ++i) block[k][j][i] = Value(r[local[0][i]]);
+              }
           }
-        }
     }
     if (interior) {  // the general case's arithmetic with span 2
       central([&](int i, int j, int k) { return block[k][j][i]; });

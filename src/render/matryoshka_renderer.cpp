@@ -313,6 +313,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             for (int32_t i = i0; i <= i1; ++i) {
               if ((rows[j - r.y0] >> (i - r.x0)) & 1) continue;
               if (tag == ~0u) tag = batch_cells++;
+              __builtin_prefetch(image.pixel(i, j), 1);  // where a survivor will composite
               batch.add(i, j, cell, last, active, loaded_cells[tag].field, tag);
               if (batch.full()) {
                 flush();  // empties the batch; the cell moves to slot 0 for its remaining pairs
