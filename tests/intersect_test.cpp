@@ -275,6 +275,35 @@ TEST(Intersect, OneBernsteinSignChangeIsOneRootWhereverTheCriticalPointsAre) {
   EXPECT_GT(with_critical, 5000) << "the case where the shortcut's bracket differs from the general path's";
 }
 
+// Newton's converged step lands on the end of the bracket that the iterate has just become; taken
+// for a step out of the bracket, it used to restart from a bisection of the whole bracket and
+// crawl back in 30-50 iterations (3% of the roots on random cells). Every root is now found in a
+// few Newton steps, at the long-double reference's value.
+TEST(Intersect, BracketedRootsConvergeInAFewNewtonSteps) {
+  std::mt19937 rng(3);
+  int solved = 0, most = 0;
+  double total = 0;
+  for (int trial = 0; trial < 200000; ++trial) {
+    RayCase c = random_case(rng, {std::uniform_real_distribution<double>(-1, 1)(rng), std::uniform_real_distribution<double>(-1, 1)(rng), 0.3});
+    for (double& v : c.corners) v = std::round(127.5 * (v + 1));  // u8 data, an isovalue between levels
+    c.isovalue = std::round(127.5 * (c.isovalue * 10 + 1)) + 0.5;
+    const Cubic f = Trilinear::from_corners(c.corners).along(c.entry, c.direction, c.isovalue);
+    const double v0 = f(0), v1 = f(c.length);
+    if (!((v0 < 0 && v1 > 0) || (v0 > 0 && v1 < 0))) continue;
+    double reference[3];
+    if (reference_roots(c, reference) != 1) continue;  // a monotone crossing: what the solver is given
+    int iterations = 0;
+    const double root = bracketed_root(f, 0, c.length, v0, v1, &iterations);
+    ASSERT_LE(std::fabs(root - reference[0]), 1e-12 * (1 + c.length)) << "trial " << trial;
+    most = std::max(most, iterations);
+    total += iterations;
+    ++solved;
+  }
+  EXPECT_GT(solved, 15000);
+  EXPECT_LE(most, 12);
+  EXPECT_LE(total / solved, 5.5);
+}
+
 TEST(Intersect, NeverMoreThanThreeRootsNorAHang) {
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> u(-1e3, 1e3);

@@ -121,12 +121,14 @@ inline bool cubic_has_no_root(const Cubic& f, double length) {
 }
 
 // One root of a monotone cubic on [lo, hi] with f(lo), f(hi) of opposite signs: Newton steps kept
-// inside a shrinking bracket, bisection when Newton leaves it.
-inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, double f_hi) {
+// inside a shrinking bracket, bisection when Newton leaves it. `iterations`, when given, counts
+// the evaluations of f (tests hold it down).
+inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, double f_hi, int* iterations = nullptr) {
   // Start from the secant point: on a monotone piece it is already close.
   double x = lo + (hi - lo) * f_lo / (f_lo - f_hi);
   if (!(x > lo && x < hi)) x = 0.5 * (lo + hi);
   for (int iteration = 0; iteration < 100; ++iteration) {
+    if (iterations) *iterations = iteration + 1;
     const double fx = f(x);
     if (fx == 0) return x;
     if ((fx < 0) == (f_lo < 0)) {
@@ -137,6 +139,11 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, 
     }
     const double slope = f.derivative(x);
     double next = slope != 0 ? x - fx / slope : 0.5 * (lo + hi);
+    // Converged: checked before the bracket, because x has just become one end of it and a
+    // converged step lands on that end (or an ulp past it), which the bracket test below would
+    // take for a step out and answer with a bisection of the whole bracket, 30-50 iterations
+    // that crawl back to this same point.
+    if (slope != 0 && std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x))) return next > lo && next < hi ? next : x;
     if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
     if (std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x)) || hi - lo <= 1e-15 * (1 + std::fabs(lo))) return next;
     x = next;

@@ -281,6 +281,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch_cells = 0;
         };
         const uint64_t list_end = tile_start[t + 1];
+        // The list's first cells are requested up front; each cell then asks for one further on.
+        for (uint64_t n = tile_start[t]; n < std::min(list_end, tile_start[t] + kPrefetchAhead); ++n)
+          shader.prefetch_corners(binned[n].cell.x, binned[n].cell.y, binned[n].cell.z);
         for (uint64_t n = tile_start[t]; n < list_end; ++n) {
           const ProjectedCell& p = binned[n];
           if (n + kPrefetchAhead < list_end) {
