@@ -361,6 +361,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     drawn += ready.size() + order.size();
     draw(ready);
     draw(order);
+    // Nothing is left to draw beside the traversal that follows: start again with a small chunk,
+    // or the other threads wait for a whole doubled one.
+    if (!prefetch) chunk_limit = std::min<size_t>(full_chunk, 4096);
   };
   // A full chunk: without prefetching it is drawn by a task; with it, its bricks are requested
   // and the previous chunk is drawn while the kernel reads them.
