@@ -143,7 +143,14 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, 
     // converged step lands on that end (or an ulp past it), which the bracket test below would
     // take for a step out and answer with a bisection of the whole bracket, 30-50 iterations
     // that crawl back to this same point.
-    if (slope != 0 && std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x))) return next > lo && next < hi ? next : x;
+    const double tolerance = 1e-15 * (1 + std::fabs(x)), step = std::fabs(next - x);
+    if (slope != 0 && step <= tolerance) return next > lo && next < hi ? next : x;
+    // In Newton's quadratic regime the step's own error is about |f''(x) / (2 f'(x))| step^2: once
+    // that is below the tolerance, `next` is the root to within it, without one more evaluation
+    // to see the step vanish (a fifth of the evaluations). Near a double root f' is small and the
+    // test does not pass, so those still converge the long way.
+    if (slope != 0 && next > lo && next < hi && std::fabs(3 * f.a * x + f.b) * step * step <= tolerance * std::fabs(slope))
+      return next;
     if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
     if (std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x)) || hi - lo <= 1e-15 * (1 + std::fabs(lo))) return next;
     x = next;

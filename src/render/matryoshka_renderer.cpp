@@ -361,9 +361,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     drawn += ready.size() + order.size();
     draw(ready);
     draw(order);
-    // Nothing is left to draw beside the traversal that follows: start again with a small chunk,
-    // or the other threads wait for a whole doubled one.
-    if (!prefetch) chunk_limit = std::min<size_t>(full_chunk, 4096);
   };
   // A full chunk: without prefetching it is drawn by a task; with it, its bricks are requested
   // and the previous chunk is drawn while the kernel reads them.
@@ -460,7 +457,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const uint64_t block_entries_skipped = layers.traverse(
       camera.dir, order,
       [&](bool far_next) {
-        if (far_next && scene.layer_culling) draw_pending();
+        if (far_next && scene.layer_culling) {
+          draw_pending();
+          // Nothing is left to draw beside the far planes' traversal: start again with a small
+          // chunk, or the other threads wait for a whole doubled one. (Not after a layer test's
+          // drawing: that one needs a large pending amount to be worth its tile pass.)
+          if (!prefetch) chunk_limit = std::min<size_t>(full_chunk, 4096);
+        }
         else if (order.size() >= chunk_limit) chunk_full();
       },
       enter_layer, keep_block);
