@@ -84,15 +84,6 @@ class CellShader {
     whole_shininess_ = n >= 0 && n <= 1024 && n == std::floor(n);
   }
 
-  // Cache hints for the voxels load() (the cell's corners: 2 rows of 2 slices) and the gradients
-  // (the 4x4x4 block around it) will read: cells reach a tile in layer order, which is scattered
-  // in memory, so without them every cell waits for its voxels. Raw bricks only (a compressed
-  // brick is decoded on demand anyway); nothing is read, so a wrong guess costs only bandwidth.
-  void prefetch_corners(uint32_t x, uint32_t y, uint32_t z) const { prefetch_rows(x, y, z, 0, 2); }
-  void prefetch_gradient_block(const uint32_t cell[3]) const {
-    if (!prefetch_rows(cell[0], cell[1], cell[2], -1, 3)) prefetch_block_across_bricks(cell[0], cell[1], cell[2]);
-  }
-
   // What load() computes for a cell, kept so the cell can be made current again without reading
   // its voxels (pixel batches shade cells after the next ones were loaded).
   struct LoadedCell {
@@ -244,50 +235,6 @@ class CellShader {
   const uint32_t* cell() const { return cell_; }
 
  private:
-  // Prefetches rows [from, to) of slices [from, to) around the cell's corner (x, y, z), clamped to
-  // its brick, each row from voxel x - 1 to x + 2. False when the rows leave the brick (and the
-  // caller may want prefetch_block_across_bricks) or the brick is not raw.
-  bool prefetch_rows(uint32_t x, uint32_t y, uint32_t z, int from, int to) const {
-    const Volume& v = accessor_.volume();
-    const BrickGrid& g = v.grid();
-    const uint64_t bx = g.brick_of(0, x), by = g.brick_of(1, y), bz = g.brick_of(2, z);
-    const uint8_t* base = v.raw_brick_address(g.index(bx, by, bz));
-    if (!base) return false;
-    const std::array<uint32_t, 3> e = g.extent(bx, by, bz);
-    const int64_t lx = int64_t(x - (bx << g.shift)), ly = int64_t(y - (by << g.shift)), lz = int64_t(z - (bz << g.shift));
-    const int64_t x0 = std::max<int64_t>(0, lx - 1), x1 = std::min<int64_t>(int64_t(e[0]) - 1, lx + 2);
-    const uint64_t row = uint64_t(e[0]) * sizeof(T), slice = row * e[1];
-    const int64_t k0 = std::max<int64_t>(0, lz + from), k1 = std::min<int64_t>(int64_t(e[2]), lz + to);
-    const int64_t j0 = std::max<int64_t>(0, ly + from), j1 = std::min<int64_t>(int64_t(e[1]), ly + to);
-    for (int64_t k = k0; k < k1; ++k)
-      for (int64_t j = j0; j < j1; ++j) {
-        const uint8_t* r = base + uint64_t(k) * slice + uint64_t(j) * row;
-        __builtin_prefetch(r + uint64_t(x0) * sizeof(T));
-        __builtin_prefetch(r + uint64_t(x1) * sizeof(T) + sizeof(T) - 1);
-      }
-    return x0 == lx - 1 && x1 == lx + 2 && k0 == lz + from && k1 == lz + to && j0 == ly + from && j1 == ly + to;
-  }
-  // The 4x4x4 block around cell (x, y, z) where it leaves the cell's brick (a sixth of the cells
-  // with 32-voxel bricks): each of its 16 rows' two ends in the brick that holds it.
-  void prefetch_block_across_bricks(uint32_t x, uint32_t y, uint32_t z) const {
-    const Volume& v = accessor_.volume();
-    const BrickGrid& g = v.grid();
-    auto clamped = [&](int a, int64_t c) { return uint64_t(std::clamp<int64_t>(c, 0, int64_t(dims_[a]) - 1)); };
-    for (int k = -1; k < 3; ++k)
-      for (int j = -1; j < 3; ++j) {
-        const uint64_t vz = clamped(2, int64_t(z) + k), vy = clamped(1, int64_t(y) + j);
-        const uint64_t bz = g.brick_of(2, vz), by = g.brick_of(1, vy);
-        for (const int64_t end : {int64_t(x) - 1, int64_t(x) + 2}) {
-          const uint64_t vx = clamped(0, end), bx = g.brick_of(0, vx);
-          const uint8_t* base = v.raw_brick_address(g.index(bx, by, bz));
-          if (!base) continue;
-          const std::array<uint32_t, 3> e = g.extent(bx, by, bz);
-          const uint64_t offset = ((vz - (bz << g.shift)) * e[1] + (vy - (by << g.shift))) * e[0] + (vx - (bx << g.shift));
-          __builtin_prefetch(base + offset * sizeof(T));
-        }
-      }
-  }
-
   // Central differences at the 8 corners (one-sided at the volume's faces), in index units, from
   // the 4x4x4 voxels around the cell: one brick lookup when the block lies in one brick.
   void compute_gradients() {

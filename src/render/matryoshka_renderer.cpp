@@ -33,9 +33,6 @@ static_assert(kTile == 32);
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
-// How many cells of a tile's list ahead the corner voxels are requested (a visited cell takes
-// about 100 ns, a trip to memory about as long).
-constexpr size_t kPrefetchAhead = 16;
 
 }  // namespace
 
@@ -250,13 +247,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           if (batch.count == 0) return;
           const int meeting = test_pixel_batch(batch_frame, batch);
           st.pixels_intersected += meeting;
-          // The cells left to shade will read their gradient blocks: ask for them all first.
-          if (scene.shading.enabled)
-            for (int k = 0, last = -1; meeting && k < batch.count; ++k)
-              if (batch.candidates[k] && int(batch.tag[k]) != last) {
-                last = int(batch.tag[k]);
-                shader.prefetch_gradient_block(loaded_cells[last].cell);
-              }
           uint32_t loaded = ~0u;
           for (int k = 0; meeting && k < batch.count; ++k) {
             if (!batch.candidates[k]) continue;
@@ -280,16 +270,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch.count = 0;
           batch_cells = 0;
         };
+        // No software prefetch of the cells' voxels: measured, requesting each cell's corner rows
+        // 16 cells ahead (and each survivor's gradient block) cost more instructions than the
+        // misses it hid (aneurism 512^2: +17% instructions, 5-8% slower frames).
         const uint64_t list_end = tile_start[t + 1];
-        // The list's first cells are requested up front; each cell then asks for one further on.
-        for (uint64_t n = tile_start[t]; n < std::min(list_end, tile_start[t] + kPrefetchAhead); ++n)
-          shader.prefetch_corners(binned[n].cell.x, binned[n].cell.y, binned[n].cell.z);
         for (uint64_t n = tile_start[t]; n < list_end; ++n) {
           const ProjectedCell& p = binned[n];
-          if (n + kPrefetchAhead < list_end) {
-            const CellVisit& ahead = binned[n + kPrefetchAhead].cell;
-            shader.prefetch_corners(ahead.x, ahead.y, ahead.z);
-          }
           if (opaque == tile_pixels) {
             ++st.cells_culled;
             continue;
