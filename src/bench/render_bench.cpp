@@ -82,10 +82,13 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
   // One open session, as an interactive user has: the isovalue change is query + layers + a frame.
   RenderSession session(scene_for({Surface{o.isovalues.empty() ? 0.0 : o.isovalues.back(), {0.9f, 0.8f, 0.6f}, 1.0f}},
                                   RendererKind::matryoshka));
-  {
-    FrameResult warm;
-    session.render(views[0], warm);
-  }
+  // The frame buffers outlive an isovalue change, as in the viewer: the first frame after each
+  // query below (the first isovalue's too) draws into buffers a frame has already used. The
+  // session's very first frame, into fresh buffers, is reported on its own: on this VM the page
+  // faults of a fresh 512^2 frame (6 MB) cost about as much again as the frame.
+  FrameResult first;
+  session.render(views[0], first);
+  report["session_first_frame_seconds"] = first.seconds;
   // The mesh peer, on its own views (ours matched to them), back to back with ours.
   std::string peer_script, peer_raw, peer_note;
   if (o.use_peer) {
@@ -130,9 +133,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
             format_number(ours / peer.seconds_per_frame, 2) + "x", format_number(1000 * change_seconds, 1),
             format_number(1000 * peer_change, 1), std::to_string(peer.triangles)});
   };
-  // The frame buffers outlive an isovalue change, as in the viewer: the first frame after a query
-  // is then timed against the same view's steady frames.
-  FrameResult first;
+  // The first frame after a query is timed against the same view's steady frames.
   for (double q : o.isovalues) {
     const std::vector<Surface> surfaces = {Surface{q, {0.9f, 0.8f, 0.6f}, 1.0f}};
     const double change_start = now_seconds();
@@ -170,6 +171,8 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
   }
   std::printf("Table 2: opaque isosurfaces one at a time, %ux%u, mean over %u generic views (median of %d frames each)\n%s",
               o.size, o.size, o.views, o.repeats, t2.str().c_str());
+  std::printf("(first frame: after each query, into buffers kept, as in the viewer; the session's first frame, "
+              "into fresh buffers: %.1f ms)\n", 1000 * report["session_first_frame_seconds"].get<double>());
   if (!peer_rows.empty()) {
     std::printf("\nAgainst the mesh peer (flying edges + Embree), %ux%u, its %u views (elevation 25), back to back\n%s",
                 o.size, o.size, o.peer_views, tp.str().c_str());
