@@ -281,7 +281,7 @@ class CellShader {
       // The block straddles bricks (a sixth of the cells, with 32-voxel bricks) or the volume's
       // faces: per axis, each of the 4 coordinates (clamped onto the volume) has its brick and
       // its offset in it; the block is then copied in runs that lie in one brick per axis (at
-      // most 2 x 2 x 2 of them), one brick lookup each.
+      // most 2 x 2 x 2 of them with bricks of 4 voxels or more), one brick lookup each.
       const BrickGrid& g = accessor_.volume().grid();
       const int64_t start[3] = {x0, y0, z0};
       uint64_t brick[3][4], local[3][4];

@@ -152,7 +152,7 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, 
     if (slope != 0 && next > lo && next < hi && std::fabs(3 * f.a * x + f.b) * step * step <= tolerance * std::fabs(slope))
       return next;
     if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
-    if (std::fabs(next - x) <= 1e-15 * (1 + std::fabs(x)) || hi - lo <= 1e-15 * (1 + std::fabs(lo))) return next;
+    if (std::fabs(next - x) <= tolerance || hi - lo <= 1e-15 * (1 + std::fabs(lo))) return next;
     x = next;
   }
   return x;

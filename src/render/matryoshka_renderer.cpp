@@ -271,8 +271,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           batch_cells = 0;
         };
         // No software prefetch of the cells' voxels: measured, requesting each cell's corner rows
-        // 16 cells ahead (and each survivor's gradient block) cost more instructions than the
-        // misses it hid (aneurism 512^2: +17% instructions, 5-8% slower frames).
+        // 16 cells ahead and each survivor's gradient block cost more than the misses it hid
+        // (aneurism 512^2: 17-25% more instructions, frames 3-7% slower).
         const uint64_t list_end = tile_start[t + 1];
         for (uint64_t n = tile_start[t]; n < list_end; ++n) {
           const ProjectedCell& p = binned[n];
@@ -449,8 +449,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           // chunk, or the other threads wait for a whole doubled one. (Not after a layer test's
           // drawing: that one needs a large pending amount to be worth its tile pass.)
           if (!prefetch) chunk_limit = std::min<size_t>(full_chunk, 4096);
+        } else if (order.size() >= chunk_limit) {
+          chunk_full();
         }
-        else if (order.size() >= chunk_limit) chunk_full();
       },
       enter_layer, keep_block);
   draw_pending();
