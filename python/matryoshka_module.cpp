@@ -764,8 +764,7 @@ PYBIND11_MODULE(matryoshka, m) {
         o.zstd_level = zstd_level;
         // libhdf5 and OpenVDB can crash or hang on a hostile file: as in the CLI, they run in a
         // child process, so that becomes an exception instead of the end of this interpreter.
-        const ImportFormat actual = o.format == ImportFormat::automatic ? detect_import_format(input) : o.format;
-        const bool in_child = isolate && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5);
+        const bool in_child = isolate && import_reader_needs_child(import_format_of(input, o));
         const std::string program = in_child ? matryoshka_executable() : std::string();
         ProgressCallback callback = progress_callback(progress);
         ImportReport r;

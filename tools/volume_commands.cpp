@@ -152,9 +152,8 @@ void register_volume_commands(CLI::App& app, CommandSet& commands) {
       o.zstd_level = args->level;
       // libhdf5 and OpenVDB are not hardened against hostile files: run their import in a child
       // (this program again, with --in-process) so a crash or hang there is a clean error.
-      const ImportFormat actual = o.format == ImportFormat::automatic ? detect_import_format(args->input) : o.format;
       ImportReport r;
-      if (!args->in_process && (actual == ImportFormat::vdb || actual == ImportFormat::hdf5)) {
+      if (!args->in_process && import_reader_needs_child(import_format_of(args->input, o))) {
         r = import_volume_in_child("/proc/self/exe", args->input, args->output, o,
                                    import_child_limits(o, args->time_limit), args->threads);
       } else {

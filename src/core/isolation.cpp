@@ -153,13 +153,11 @@ int run_isolated(const std::vector<std::string>& argv, const std::string& file, 
         for (auto& r : readers)
           if (r.fd >= 0) polled[n++] = {r.fd, POLLIN, 0};
         ::poll(polled, nfds_t(n), int(std::max<int64_t>(1, pause.count() / 1000)));
-        for (auto& r : readers)
-          if (r.fd >= 0 && !r.drain()) {
-            r.finish();
-            ::close(r.fd);
-            for (auto& f : fds)
-              if (f[0] == r.fd) f[0] = -1;
-            r.fd = -1;
+        for (int k = 0; k < 3; ++k)
+          if (readers[k].fd >= 0 && !readers[k].drain()) {
+            readers[k].finish();
+            ::close(readers[k].fd);
+            readers[k].fd = fds[k][0] = -1;
             --open_readers;
           }
       } else {

@@ -62,12 +62,16 @@ ImportFormat detect_import_format(const std::string& path) {
   return ImportFormat::raw;
 }
 
+ImportFormat import_format_of(const std::string& input, const ImportOptions& options) {
+  return options.format == ImportFormat::automatic ? detect_import_format(input) : options.format;
+}
+
 ImportReport import_volume(const std::string& input, const std::string& output, const ImportOptions& options) {
   const auto start = std::chrono::steady_clock::now();
   ImportReport report;
   report.input = input;
   report.output = output;
-  report.format = options.format == ImportFormat::automatic ? detect_import_format(input) : options.format;
+  report.format = import_format_of(input, options);
   switch (report.format) {
     case ImportFormat::raw: import_raw(input, output, options); break;
     case ImportFormat::nrrd: import_nrrd(input, output, options); break;

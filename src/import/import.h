@@ -68,6 +68,13 @@ struct ImportReport {
 };
 
 ImportReport import_volume(const std::string& input, const std::string& output, const ImportOptions& options);
+// The format `options` reads `input` as: the one it names, or else the one detected.
+ImportFormat import_format_of(const std::string& input, const ImportOptions& options);
+// Whether the format's reader (libhdf5, OpenVDB) is not hardened against hostile files, so the CLI
+// and the Python module run it through import_volume_in_child.
+inline bool import_reader_needs_child(ImportFormat format) {
+  return format == ImportFormat::vdb || format == ImportFormat::hdf5;
+}
 
 // import_volume in a child process under `limits` (core/isolation.h), for readers that can crash
 // or hang on hostile files (libhdf5, OpenVDB): `program` is the matryoshka executable, run as

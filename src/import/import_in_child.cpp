@@ -80,7 +80,7 @@ ImportReport import_volume_in_child(const std::string& program, const std::strin
                                     const ImportOptions& options, const IsolationLimits& limits, int threads) {
   std::vector<std::string> argv = import_arguments(input, output, options, threads);
   argv.insert(argv.begin(), program);
-  const ImportFormat format = options.format == ImportFormat::automatic ? detect_import_format(input) : options.format;
+  const ImportFormat format = import_format_of(input, options);
   const std::string library = format == ImportFormat::vdb ? "OpenVDB" : format == ImportFormat::hdf5 ? "HDF5" : "import";
 
   IsolationPipes pipes;
