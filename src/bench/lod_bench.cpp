@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <limits>
+#include <vector>
 
 #include "bench/bench_util.h"
 #include "bench/plot_canvas.h"
@@ -218,7 +219,17 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
     }
   tmin = std::max(tmin, 1e-3);
   const double t0 = std::floor(std::log10(tmin)), t1 = std::max(t0 + 1, std::ceil(std::log10(std::max(tmax, tmin))));
-  const double e1 = emax > 0 ? std::pow(10, std::ceil(std::log10(emax * 1.05))) : 1;
+  // The error axis ends at the first 1, 2 or 5 times a power of ten above the largest error.
+  double e1 = 1;
+  if (emax > 0) {
+    const double decade = std::pow(10, std::floor(std::log10(emax * 1.05)));
+    e1 = 10 * decade;
+    for (double m : {1.0, 2.0, 5.0})
+      if (m * decade >= emax * 1.05) {
+        e1 = m * decade;
+        break;
+      }
+  }
   const double w = 800, h = 540, left = 100, right = 40, top = 56, bottom = 80;
   auto X = [&](double ms) { return left + (std::log10(std::max(ms, 1e-3)) - t0) / (t1 - t0) * (w - left - right); };
   auto Y = [&](double e) { return h - bottom - e / e1 * (h - top - bottom); };
@@ -246,10 +257,18 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
                   int(col[1] * 255), int(col[2] * 255));
     s += buf;
   };
+  // Boxes of the text drawn so far, which level labels avoid.
+  struct Box {
+    double x0, y0, x1, y1;
+  };
+  std::vector<Box> placed;
   text(w / 2, 8, "levels of detail: error against time per frame", ink, 0);
   for (double k = t0; k <= t1; ++k) {
     line(X(std::pow(10, k)), top, X(std::pow(10, k)), h - bottom, grid, 1);
-    text(X(std::pow(10, k)), h - bottom + 10, "1e" + std::to_string(int(k)) + " ms", ink, 0);
+    const std::string tick = "1e" + std::to_string(int(k)) + " ms";
+    text(X(std::pow(10, k)), h - bottom + 10, tick, ink, 0);
+    const double half = PlotCanvas::text_width(tick) / 2;
+    placed.push_back({X(std::pow(10, k)) - half, h - bottom + 10, X(std::pow(10, k)) + half, h - bottom + 24});
   }
   for (int k = 0; k <= 4; ++k) {
     const double e = e1 * k / 4;
@@ -259,12 +278,36 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
   line(left, top, left, h - bottom, ink, 1);
   line(left, h - bottom, w - right, h - bottom, ink, 1);
   text(w / 2, h - 34, "ms per frame (log)", ink, 0);
-  text(20, top - 20, "% of pixels off by over 2/255 (filled), silhouette mismatch (open)", ink, -1);
+  text(w / 2, top - 22, "% of pixels off by > 2/255 (filled), silhouette mismatch (open)", ink, 0);
   const Rgb colours[] = {{0.8f, 0.2f, 0.2f}, {0.2f, 0.45f, 0.8f}, {0.2f, 0.6f, 0.3f}, {0.8f, 0.5f, 0.1f}, {0.5f, 0.3f, 0.7f}};
+  // Level labels go above and right of their point, else below it, else left of it, the first
+  // place that overlaps no label or legend before it and stays on the canvas (coarse levels are
+  // often a few pixels apart).
+  auto place_label = [&](double x, double y, const std::string& t, Rgb col) {
+    const double tw = PlotCanvas::text_width(t), th = 14;
+    const Box candidates[] = {{x + 9, y - 20, x + 9 + tw, y - 20 + th},
+                              {x + 9, y + 8, x + 9 + tw, y + 8 + th},
+                              {x - 9 - tw, y - 20, x - 9, y - 20 + th},
+                              {x - 9 - tw, y + 8, x - 9, y + 8 + th}};
+    const Box* pick = &candidates[0];
+    for (const Box& b : candidates) {
+      if (b.x0 < 0 || b.x1 > w || b.y0 < 0 || b.y1 > h) continue;
+      bool free = true;
+      for (const Box& o : placed) free = free && (b.x1 <= o.x0 || o.x1 <= b.x0 || b.y1 <= o.y0 || o.y1 <= b.y0);
+      if (free) {
+        pick = &b;
+        break;
+      }
+    }
+    placed.push_back(*pick);
+    text(pick->x0, pick->y0, t, col, -1);
+  };
   int n = 0;
   for (const auto& iso : report["isovalues"]) {
     const Rgb col = colours[n % 5];
-    text(w - right, top + 8 + 18.0 * n, "isovalue " + format_number(iso["isovalue"].get<double>()), col, 1);
+    const std::string legend = "isovalue " + format_number(iso["isovalue"].get<double>());
+    text(w - right, top + 8 + 18.0 * n, legend, col, 1);
+    placed.push_back({w - right - PlotCanvas::text_width(legend), top + 8 + 18.0 * n, w - right, top + 22 + 18.0 * n});
     double px = -1, py = 0;
     for (const auto& l : iso["levels"]) {
       const double x = X(l["ms_per_frame"]), y = Y(l["pixels_over_2_percent"]), ys = Y(l["silhouette_mismatch_percent"]);
@@ -272,7 +315,7 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
       dot(x, y, 6, col);
       dot(x, ys, 5, col);
       dot(x, ys, 3, Rgb{1, 1, 1});
-      text(x + 9, y - 20, "level " + std::to_string(l["level"].get<int>()) + (l["auto"].get<bool>() ? " (auto)" : ""), col, -1);
+      place_label(x, y, "level " + std::to_string(l["level"].get<int>()) + (l["auto"].get<bool>() ? " (auto)" : ""), col);
       px = x;
       py = y;
     }

@@ -27,6 +27,7 @@ class PlotCanvas {
 
   // Writes the canvas as an 8-bit RGBA PNG (temporary name, then renamed into place).
   void write(const std::string& path) const;
+  const Image& image() const { return image_; }
 
  private:
   void set(int64_t x, int64_t y, Rgb colour);
