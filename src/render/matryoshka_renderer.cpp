@@ -227,8 +227,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       using T = decltype(tag);
       // One shader per thread, not per tile: its brick cache stays warm and is set up once.
       tbb::enumerable_thread_specific<CellShader<T>> shaders([&] { return CellShader<T>(volume, camera, scene); });
-      tbb::parallel_for(uint64_t(0), tile_count, [&](uint64_t t) {
-        if (tile_start[t] == tile_start[t + 1]) return;
+      auto draw_tile = [&](uint64_t t) {
         FrameStats& st = local_stats.local();
         CellShader<T>& shader = shaders.local();
         const TileRect r = tile_rect(t);
@@ -313,7 +312,24 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         }
         flush();
         std::atomic_ref<uint32_t>(opaque_pixels[t]).store(opaque, std::memory_order_relaxed);
+      };
+      // Tiles with the most cells first, each thread taking the next one left: a chunk ends when
+      // its last tile does, and a split of the tile range into fixed halves or blocks left one
+      // thread drawing a busy tile while the other waited.
+      std::vector<uint32_t>& tiles = workspace.tile_order;
+      tiles.clear();
+      tiles.reserve(tile_count);
+      for (uint64_t t = 0; t < tile_count; ++t)
+        if (tile_start[t] != tile_start[t + 1]) tiles.push_back(uint32_t(t));
+      std::sort(tiles.begin(), tiles.end(), [&](uint32_t a, uint32_t b) {
+        const uint64_t na = tile_start[a + 1] - tile_start[a], nb = tile_start[b + 1] - tile_start[b];
+        return na != nb ? na > nb : a < b;
       });
+      std::atomic<size_t> next{0};
+      const int workers = int(std::min<size_t>(tiles.size(), size_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
+      tbb::parallel_for(tbb::blocked_range<int>(0, workers, 1), [&](const tbb::blocked_range<int>&) {
+        for (size_t k; (k = next.fetch_add(1, std::memory_order_relaxed)) < tiles.size();) draw_tile(tiles[k]);
+      }, tbb::simple_partitioner());
     });
     chunk.clear();
   };
