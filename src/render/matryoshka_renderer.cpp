@@ -28,7 +28,7 @@ namespace matryoshka {
 namespace {
 
 constexpr uint32_t kTile = 32;  // pixels per tile side; also the width of an opaque-bits row
-static_assert(kTile == 32);
+static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in a tile in bytes
 // Pending visits drawn before a layer-culling test, so the test sees a current opacity buffer
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
@@ -209,18 +209,23 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       const auto [begin, end] = part_range(part);
       for (size_t v = begin; v < end; ++v) {
         const std::array<int32_t, 4>& box = bounds[v];
-        const ProjectedCell p{chunk[v], box[0], box[1], box[2], box[3]};
         const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
         const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
         if (tx0 == tx1 && ty0 == ty1) {
-          const bool empty = box[0] > box[1];
+          const bool empty = box[0] > box[1];  // {1, 0, 1, 0}, in tile 0: never read
           uint64_t& slot = next[empty ? tile_count : uint64_t(ty0) * tiles_x + tx0];
-          binned[slot] = p;
+          const int32_t ox = int32_t(tx0 * kTile), oy = int32_t(ty0 * kTile);
+          binned[slot] = {chunk[v], uint8_t(box[0] - ox), uint8_t(box[1] - ox), uint8_t(box[2] - oy), uint8_t(box[3] - oy)};
           slot += !empty;
           continue;
         }
         for (uint32_t ty = ty0; ty <= ty1; ++ty)
-          for (uint32_t tx = tx0; tx <= tx1; ++tx) binned[next[uint64_t(ty) * tiles_x + tx]++] = p;
+          for (uint32_t tx = tx0; tx <= tx1; ++tx) {
+            const int32_t ox = int32_t(tx * kTile), oy = int32_t(ty * kTile);
+            binned[next[uint64_t(ty) * tiles_x + tx]++] = {
+                chunk[v], uint8_t(std::max(box[0], ox) - ox), uint8_t(std::min<int32_t>(box[1], ox + kTile - 1) - ox),
+                uint8_t(std::max(box[2], oy) - oy), uint8_t(std::min<int32_t>(box[3], oy + kTile - 1) - oy)};
+          }
       }
     });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
@@ -279,7 +284,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             ++st.cells_culled;
             continue;
           }
-          const int32_t i0 = std::max(p.i0, r.x0), i1 = std::min(p.i1, r.x1), j0 = std::max(p.j0, r.y0), j1 = std::min(p.j1, r.y1);
+          const int32_t i0 = r.x0 + p.i0, i1 = r.x0 + p.i1, j0 = r.y0 + p.j0, j1 = r.y0 + p.j1;
           // Occlusion test over the bounding box, on the tile's opaque bits.
           const uint32_t width = uint32_t(i1 - i0 + 1);
           const uint32_t span = (width >= 32 ? ~0u : ((1u << width) - 1)) << (i0 - r.x0);

@@ -18,7 +18,8 @@ namespace matryoshka {
 // culled against the opacity buffer, rasterised and intersected.
 struct ProjectedCell {
   CellVisit cell;          // a copy, so a tile reads its list front to back and not the chunk at random
-  int32_t i0, i1, j0, j1;  // pixel centres in the cell's projected bounding box (inclusive)
+  uint8_t i0, i1, j0, j1;  // pixel centres of the cell's projected bounding box in this tile (inclusive,
+                           // from the tile's corner): 20 bytes a copy, not 32, and no clipping per tile
 };
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
