@@ -262,23 +262,26 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
     double x0, y0, x1, y1;
   };
   std::vector<Box> placed;
-  text(w / 2, 8, "levels of detail: error against time per frame", ink, 0);
+  // Fixed text, its box kept (align as text(): -1 left, 0 centre, 1 right of x).
+  auto fixed_text = [&](double x, double y, const std::string& t, Rgb col, int align) {
+    text(x, y, t, col, align);
+    const double tw = PlotCanvas::text_width(t), x0 = align < 0 ? x : align == 0 ? x - tw / 2 : x - tw;
+    placed.push_back({x0, y, x0 + tw, y + 14});
+  };
+  fixed_text(w / 2, 8, "levels of detail: error against time per frame", ink, 0);
   for (double k = t0; k <= t1; ++k) {
     line(X(std::pow(10, k)), top, X(std::pow(10, k)), h - bottom, grid, 1);
-    const std::string tick = "1e" + std::to_string(int(k)) + " ms";
-    text(X(std::pow(10, k)), h - bottom + 10, tick, ink, 0);
-    const double half = PlotCanvas::text_width(tick) / 2;
-    placed.push_back({X(std::pow(10, k)) - half, h - bottom + 10, X(std::pow(10, k)) + half, h - bottom + 24});
+    fixed_text(X(std::pow(10, k)), h - bottom + 10, "1e" + std::to_string(int(k)) + " ms", ink, 0);
   }
   for (int k = 0; k <= 4; ++k) {
     const double e = e1 * k / 4;
     line(left, Y(e), w - right, Y(e), grid, 1);
-    text(left - 8, Y(e) - 7, format_number(e, 2), ink, 1);
+    fixed_text(left - 8, Y(e) - 7, format_number(e, 2), ink, 1);
   }
   line(left, top, left, h - bottom, ink, 1);
   line(left, h - bottom, w - right, h - bottom, ink, 1);
-  text(w / 2, h - 34, "ms per frame (log)", ink, 0);
-  text(w / 2, top - 22, "% of pixels off by > 2/255 (filled), silhouette mismatch (open)", ink, 0);
+  fixed_text(w / 2, h - 34, "ms per frame (log)", ink, 0);
+  fixed_text(w / 2, top - 22, "% of pixels off by > 2/255 (filled), silhouette mismatch (open)", ink, 0);
   const Rgb colours[] = {{0.8f, 0.2f, 0.2f}, {0.2f, 0.45f, 0.8f}, {0.2f, 0.6f, 0.3f}, {0.8f, 0.5f, 0.1f}, {0.5f, 0.3f, 0.7f}};
   // Level labels go above and right of their point, else below it, else left of it, the first
   // place that overlaps no label or legend before it and stays on the canvas (coarse levels are
@@ -305,9 +308,7 @@ void write_lod_plot(const nlohmann::json& report, const std::string& path) {
   int n = 0;
   for (const auto& iso : report["isovalues"]) {
     const Rgb col = colours[n % 5];
-    const std::string legend = "isovalue " + format_number(iso["isovalue"].get<double>());
-    text(w - right, top + 8 + 18.0 * n, legend, col, 1);
-    placed.push_back({w - right - PlotCanvas::text_width(legend), top + 8 + 18.0 * n, w - right, top + 22 + 18.0 * n});
+    fixed_text(w - right, top + 8 + 18.0 * n, "isovalue " + format_number(iso["isovalue"].get<double>()), col, 1);
     double px = -1, py = 0;
     for (const auto& l : iso["levels"]) {
       const double x = X(l["ms_per_frame"]), y = Y(l["pixels_over_2_percent"]), ys = Y(l["silhouette_mismatch_percent"]);
