@@ -302,6 +302,33 @@ TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
   EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
 }
 
+// Where a layer test drew early and still failed (surfaces that never cover what lies inside), the
+// next frames test against the buffer as it is, without drawing early, and then try again; those
+// frames are the same bytes as the one that drew early.
+TEST(Render, LayerTestsStopDrawingEarlyWhereItSavesNothingAndChangeNoPixel) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "n", Field::noise, {128, 128, 128});
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = {parse_surface("100")};
+  RenderSession session(scene);
+  CameraSpec camera;
+  camera.width = camera.height = 256;
+  const FrameResult first = session.render(camera);
+  ASSERT_GT(first.stats.early_draws, 0u) << "the scene should make a layer test draw early";
+  std::vector<uint64_t> early;
+  for (int k = 1; k <= 9; ++k) {
+    const FrameResult f = session.render(camera);
+    early.push_back(f.stats.early_draws);
+    EXPECT_EQ(f.stats.layers_skipped, 0u) << k << ": no layer test passes in this scene";
+    EXPECT_EQ(f.image.rgba, first.image.rgba) << k;
+    EXPECT_EQ(f.image.depth, first.image.depth) << k;
+  }
+  for (int k = 0; k < 7; ++k) EXPECT_EQ(early[k], 0u) << k + 1 << ": resting after a frame whose early drawing saved nothing";
+  EXPECT_EQ(early[7], first.stats.early_draws) << "trying again after the rest";
+  EXPECT_EQ(early[8], 0u);
+}
+
 // Block-level occlusion leaves out the blocks of a closed surface's back half: the same bytes as
 // without any culling, for an opaque and a translucent-over-opaque scene, at several views.
 TEST(Render, BlockCullingLeavesOutHiddenBlocksAndChangesNoPixel) {

@@ -34,6 +34,7 @@ struct FrameStats {
   uint64_t entries_skipped = 0;      // (cell, surface) entries in those layers, never projected
   uint64_t blocks_skipped = 0;       // blocks of a plane left out: their box was already opaque
   uint64_t block_entries_skipped = 0;  // (cell, surface) entries in those blocks, never projected
+  uint64_t early_draws = 0;          // layer tests that drew what was pending to test again
   bool prefetched = false;           // the frame requested its bricks ahead (madvise WILLNEED)
   void add(const FrameStats& o) {
     layers_skipped += o.layers_skipped;

@@ -33,6 +33,7 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
+constexpr uint32_t kEarlyDrawRest = 7;  // frames without early drawing after one where it saved nothing
 
 }  // namespace
 
@@ -429,6 +430,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       }
     return true;
   };
+  // Drawing early for a layer test pays only where a test then passes. Where none did last frame
+  // (aneurism's open vessels: every test fails, and the early drawing cost its frames 5%), the
+  // next kEarlyDrawRest frames test against the buffer as it is; then they try again.
+  const bool early_draws = workspace.early_draw_rest == 0;
+  if (!early_draws) --workspace.early_draw_rest;
+  uint32_t early_drawn = 0;
   auto enter_layer = [&](uint64_t l) -> bool {
     if (!scene.layer_culling || l == 0) return true;
     const uint64_t inside = layers.entries_from(l);
@@ -439,8 +446,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // the pending amount that justifies it grows with what has been drawn (a few passes a frame).
     bool covered = box_is_covered(box);
     const size_t pending = order.size() + (drawing_ready ? 0 : ready.size());  // a drawing task owns `ready`
-    if (!covered && pending >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
+    if (!covered && early_draws && pending >= std::max<uint64_t>(kCullingFlushVisits, drawn / 4)) {
       draw_pending();
+      ++early_drawn;
       covered = box_is_covered(box);
     }
     if (!covered) return true;
@@ -477,11 +485,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       enter_layer, keep_block);
   draw_pending();
   total.blocks_skipped = blocks_skipped;
+  total.early_draws = early_drawn;
   total.block_entries_skipped = block_entries_skipped;
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;
   stats.prefetched = prefetch;
   workspace.prefetch_next_frame = major_page_faults() > faults_before;
+  if (early_drawn > 0 && total.layers_skipped == 0) workspace.early_draw_rest = kEarlyDrawRest;
 }
 
 }  // namespace matryoshka

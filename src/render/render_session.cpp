@@ -288,6 +288,7 @@ nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, Fram
     frames.push_back({{"azimuth", f.azimuth}, {"elevation", f.elevation}, {"seconds", f.seconds},
                       {"cells_visited", f.stats.cells_visited}, {"cells_culled", f.stats.cells_culled},
                       {"layers_skipped", f.stats.layers_skipped}, {"entries_skipped", f.stats.entries_skipped},
+                      {"early_draws", f.stats.early_draws},
                       {"blocks_skipped", f.stats.blocks_skipped}, {"block_entries_skipped", f.stats.block_entries_skipped},
                       {"prefetched", f.stats.prefetched},
                       {"cells_no_pixel", f.stats.cells_no_pixel}, {"pixels_intersected", f.stats.pixels_intersected},

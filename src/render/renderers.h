@@ -34,6 +34,7 @@ struct MatryoshkaWorkspace {
   std::vector<CellVisit> ready;                   // the previous chunk, drawn while `order`'s bricks load
   std::vector<uint8_t> brick_requested;           // bricks prefetched this frame
   bool prefetch_next_frame = false;               // set after a frame that took major page faults
+  uint32_t early_draw_rest = 0;                   // frames left whose layer tests do not draw early
   size_t chunk_visits = size_t(1) << 16;          // traversal visits drawn per chunk (16 bytes each)
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
