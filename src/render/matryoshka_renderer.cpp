@@ -431,7 +431,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     return true;
   };
   // Drawing early for a layer test pays only where a test then passes. Where none did last frame
-  // (aneurism's open vessels: every test fails, and the early drawing cost its frames 5%), the
+  // (aneurism's open vessels: every test fails, and the early drawing cost 5-8% of its frames), the
   // next kEarlyDrawRest frames test against the buffer as it is; then they try again.
   const bool early_draws = workspace.early_draw_rest == 0;
   if (!early_draws) --workspace.early_draw_rest;
