@@ -229,6 +229,18 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           }
       }
     });
+    // Tiles with the most cells first, each thread taking the next one left: a chunk ends when
+    // its last tile does, and a split of the tile range into fixed halves or blocks left one
+    // thread drawing a busy tile while the other waited.
+    std::vector<uint32_t>& tiles = workspace.tile_order;
+    tiles.clear();
+    tiles.reserve(tile_count);
+    for (uint64_t t = 0; t < tile_count; ++t)
+      if (tile_start[t] != tile_start[t + 1]) tiles.push_back(uint32_t(t));
+    std::sort(tiles.begin(), tiles.end(), [&](uint32_t a, uint32_t b) {
+      const uint64_t na = tile_start[a + 1] - tile_start[a], nb = tile_start[b + 1] - tile_start[b];
+      return na != nb ? na > nb : a < b;
+    });
     dispatch_voxel_type(volume.type(), [&](auto tag) {
       using T = decltype(tag);
       // One shader per thread, not per tile: its brick cache stays warm and is set up once.
@@ -277,7 +289,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         };
         // No software prefetch of the cells' voxels: measured, requesting each cell's corner rows
         // 16 cells ahead and each survivor's gradient block cost more than the misses it hid
-        // (aneurism 512^2: 17-25% more instructions, frames 3-7% slower).
+        // (aneurism 512^2: 17-25% more instructions, frames 3-7% slower); the corner rows alone,
+        // 4 or 8 cells ahead in the tile's list, changed nothing.
         const uint64_t list_end = tile_start[t + 1];
         for (uint64_t n = tile_start[t]; n < list_end; ++n) {
           const ProjectedCell& p = binned[n];
@@ -319,18 +332,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         flush();
         std::atomic_ref<uint32_t>(opaque_pixels[t]).store(opaque, std::memory_order_relaxed);
       };
-      // Tiles with the most cells first, each thread taking the next one left: a chunk ends when
-      // its last tile does, and a split of the tile range into fixed halves or blocks left one
-      // thread drawing a busy tile while the other waited.
-      std::vector<uint32_t>& tiles = workspace.tile_order;
-      tiles.clear();
-      tiles.reserve(tile_count);
-      for (uint64_t t = 0; t < tile_count; ++t)
-        if (tile_start[t] != tile_start[t + 1]) tiles.push_back(uint32_t(t));
-      std::sort(tiles.begin(), tiles.end(), [&](uint32_t a, uint32_t b) {
-        const uint64_t na = tile_start[a + 1] - tile_start[a], nb = tile_start[b + 1] - tile_start[b];
-        return na != nb ? na > nb : a < b;
-      });
       std::atomic<size_t> next{0};
       const int workers = int(std::min<size_t>(tiles.size(), size_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
       tbb::parallel_for(tbb::blocked_range<int>(0, workers, 1), [&](const tbb::blocked_range<int>&) {
@@ -485,8 +486,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       enter_layer, keep_block);
   draw_pending();
   total.blocks_skipped = blocks_skipped;
-  total.early_draws = early_drawn;
   total.block_entries_skipped = block_entries_skipped;
+  total.early_draws = early_drawn;
   for (const FrameStats& s : local_stats) total.add(s);
   stats = total;
   stats.prefetched = prefetch;
