@@ -107,12 +107,19 @@ def test_bad_render_arguments(torus, tmp_path):
 
 
 def test_long_calls_release_the_gil(torus):
-    """A thread keeps running Python while another renders and queries."""
+    """A thread keeps running Python while another renders."""
     v = mk.open_volume(str(torus / "torus.vol"))
     t = mk.open_tree(str(torus / "torus.tree"))
     s = mk.Session(v, t)
-    s.render(surfaces=[128], size=400)
+    size = 400
+    while True:  # calls long enough to hold many ticks, however fast the machine
+        t0 = time.perf_counter()
+        s.render(surfaces=[128], size=size, threads=1)
+        if time.perf_counter() - t0 > 0.01 or size >= 3200:
+            break
+        size *= 2
     ticks = []
+    calls = []
     done = threading.Event()
 
     def tick():
@@ -124,15 +131,22 @@ def test_long_calls_release_the_gil(torus):
     worker.start()
     try:
         start = time.perf_counter()
-        n = 0
-        while time.perf_counter() - start < 0.5:
-            s.render(surfaces=[128], size=400, threads=1)
-            n += 1
+        while time.perf_counter() - start < 0.5 or len(calls) < 5:
+            t0 = time.perf_counter()
+            s.render(surfaces=[128], size=size, threads=1)
+            calls.append((t0, time.perf_counter()))
     finally:
         done.set()
         worker.join()
-    # With the GIL held through each render the ticker would only run between calls.
-    assert len(ticks) > 5 * n, (len(ticks), n)
+    # Only ticks taken while a call runs count. Were the GIL held through a render, the ticker could
+    # tick only between calls (at most one slips in between t0 and the call): checked by building
+    # the module without the release, which gives inside == len(calls). Counting all ticks against
+    # the calls, as before, failed on a fast machine where a render took 5 ticks.
+    # With the GIL released it ticks every ~1 ms throughout each call of 10 ms or more.
+    inside = sum(1 for x in ticks if any(a < x < b for a, b in calls))
+    in_call = sum(b - a for a, b in calls)
+    assert in_call / len(calls) > 0.005, "each call must be long enough to tell"
+    assert inside > 3 * len(calls), (inside, len(calls), in_call)
 
 
 def test_aneurism_matches_the_cli(tmp_path, cli):
