@@ -123,6 +123,13 @@ class CellShader {
       _mm_storeu_pd(out.corner + 2, _mm_cvtepi32_pd(_mm_srli_si128(low, 8)));
       _mm_storeu_pd(out.corner + 4, _mm_cvtepi32_pd(high));
       _mm_storeu_pd(out.corner + 6, _mm_cvtepi32_pd(_mm_srli_si128(high, 8)));
+      // The range on the bytes themselves: three 1-cycle steps, not a chain of eight double
+      // min/max (where cells are smaller than pixels, the cell's first use of its loads).
+      __m128i lo = _mm_min_epu8(bytes, _mm_srli_epi64(bytes, 32)), hi = _mm_max_epu8(bytes, _mm_srli_epi64(bytes, 32));
+      lo = _mm_min_epu8(lo, _mm_srli_epi64(lo, 16)), hi = _mm_max_epu8(hi, _mm_srli_epi64(hi, 16));
+      lo = _mm_min_epu8(lo, _mm_srli_epi64(lo, 8)), hi = _mm_max_epu8(hi, _mm_srli_epi64(hi, 8));
+      mn = double(_mm_cvtsi128_si32(lo) & 0xff);
+      mx = double(_mm_cvtsi128_si32(hi) & 0xff);
     } else
 #endif
     {
@@ -132,10 +139,10 @@ class CellShader {
         out.corner[2 * r] = double(v[0]);
         out.corner[2 * r + 1] = double(v[1]);
       }
-    }
-    for (int k = 0; k < 8; ++k) {
-      mn = std::min(mn, out.corner[k]);
-      mx = std::max(mx, out.corner[k]);
+      for (int k = 0; k < 8; ++k) {
+        mn = std::min(mn, out.corner[k]);
+        mx = std::max(mx, out.corner[k]);
+      }
     }
     out.field = Trilinear::from_corners(out.corner);
     uint32_t active = 0;
