@@ -86,7 +86,7 @@ std::array<double, N> numbers(const py::object& value, const char* what) {
     throw py::type_error(std::string(what) + ": expected " + std::to_string(N) + " numbers");
   }
   if (v.size() != N) throw py::value_error(std::string(what) + ": expected " + std::to_string(N) + " numbers");
-  std::array<double, N> out;
+  std::array<double, N> out{};  // filled below (v has N numbers); {} for GCC's -Wmaybe-uninitialized
   std::copy(v.begin(), v.end(), out.begin());
   return out;
 }
