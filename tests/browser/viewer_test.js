@@ -207,12 +207,14 @@ async function main() {
 
   await t.step('a missing tree is built in the background with progress, and a tiny budget answers busy', async () => {
     const big = path.join(dir, 'big.vol');
-    lib.run(['generate', 'noise', '--dims', '200', '200', '200', '-o', big]);
+    // 256³ takes the viewer about 1.2 s to index here: the page (opened before the viewer starts)
+    // must connect while the build is still running, on a machine twice as fast too.
+    lib.run(['generate', 'noise', '--dims', '256', '256', '256', '-o', big]);
     const before = fs.readdirSync(dir).sort();
     const bigInfo = JSON.parse(lib.run(['info', big, '--json']));
+    const p = await browser.newPage();
     const v = await lib.startViewer([big, '--build-tree', 'normal', '--memory', String(14 << 20), '--iso', String(bigInfo.max - 2)]);
     try {
-      const p = await browser.newPage();
       const seen = [];
       await p.goto(v.url + '#state=' + encodeURIComponent(JSON.stringify({ width: 128, height: 128 })), { waitUntil: 'load' });
       const start = Date.now();
@@ -246,7 +248,23 @@ async function main() {
     lib.run(['generate', 'sphere', '--dims', '448', '448', '448', '-o', huge]);
     const before = fs.readdirSync(dir).sort();
     const v = await lib.startViewer([huge, '--build-tree', 'normal']);
-    await new Promise(r => setTimeout(r, 700));
+    // SIGTERM once the build has begun writing its output, not after a fixed sleep that a fast
+    // machine outruns or a slow one never reaches. The output is an unnamed O_TMPFILE in `dir`
+    // (the link reads "DIR/#INODE (deleted)") or, without O_TMPFILE, ".huge.tree.tmp.PID.*".
+    const fdDir = '/proc/' + v.proc.pid + '/fd';
+    const writing = () => {
+      if (fs.readdirSync(dir).some(f => f.startsWith('.huge.tree.tmp.'))) return true;
+      let fds = [];
+      try { fds = fs.readdirSync(fdDir); } catch (e) { return false; }
+      return fds.some(fd => {
+        try { return fs.readlinkSync(path.join(fdDir, fd)).startsWith(path.join(dir, '#')); } catch (e) { return false; }
+      });
+    };
+    const start = Date.now();
+    while (!writing() && !fs.existsSync(path.join(dir, 'huge.tree')) && Date.now() - start < 30000) {
+      await new Promise(r => setTimeout(r, 2));
+    }
+    assert(writing(), 'the build was seen writing its temporary file');
     const code = await lib.stopViewer(v);
     assert(code === 0, 'exit code ' + code);
     const after = fs.readdirSync(dir).sort();
