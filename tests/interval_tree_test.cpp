@@ -15,6 +15,7 @@
 
 #include "core/error.h"
 #include "core/parallel.h"
+#include "core/progress.h"
 #include "generate/procedural.h"
 #include "import/import.h"
 #include "test_support.h"
@@ -276,6 +277,47 @@ TEST(IntervalTree, OutOfCoreBuildIsByteIdenticalToInMemory) {
     const std::string sc((std::istreambuf_iterator<char>(fc)), {});
     EXPECT_TRUE(sa == sc);
   }
+}
+
+// A build stopped from its progress callback while it writes (the viewer's shutdown during a
+// background build) rethrows that very exception, leaves no file, and frees the batches of
+// records in flight (the sanitizer stage's leak check holds it to that: TBB drops a cancelled
+// pipeline's batches without destroying them, which leaked 18 MB per stop at 256³).
+TEST(IntervalTree, ABuildStoppedWhileWritingRethrowsAndLeavesNothing) {
+  struct Stop {
+    uint64_t done;
+  };
+  ScratchDirectory dir;
+  GenerateOptions g;
+  g.field = Field::noise;
+  g.dims = Dims{70, 64, 60};
+  generate_volume(dir.path("n.vol"), g);
+  Volume volume(dir.path("n.vol"));
+  for (uint64_t stop_at : {uint64_t(1), uint64_t(40)}) {
+    TreeBuildOptions o;
+    o.variant = TreeVariant::normal;
+    o.memory_budget = 1;  // records streamed (not kept), many scatter passes
+    o.threads = 2;
+    o.show_progress = false;
+    bool stopped = false;
+    try {
+      Progress::ObserverScope scope([&](const std::string& label, uint64_t done, uint64_t) {
+        if (label == "preprocess: writing" && done >= stop_at) throw Stop{done};
+      });
+      build_tree(volume, dir.path("t.tree"), o);
+    } catch (const Stop& s) {
+      stopped = s.done >= stop_at;
+    }
+    EXPECT_TRUE(stopped) << "stop at " << stop_at;
+    std::vector<std::string> names;
+    for (const auto& e : std::filesystem::directory_iterator(dir.root())) names.push_back(e.path().filename().string());
+    EXPECT_EQ(names, std::vector<std::string>{"n.vol"});
+  }
+  // And the next build, unstopped, writes the tree.
+  TreeBuildOptions o;
+  o.memory_budget = 1;
+  o.show_progress = false;
+  EXPECT_GT(build_tree(volume, dir.path("t.tree"), o).records, 0u);
 }
 
 // Trees written before the writer guaranteed brick-major, Morton-within-brick entry order

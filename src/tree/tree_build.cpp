@@ -15,10 +15,13 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <bit>
 #include <cmath>
 #include <cstring>
+#include <exception>
 #include <filesystem>
+#include <mutex>
 #include <vector>
 
 #include "core/byte_order.h"
@@ -588,33 +591,53 @@ TreeBuildReport build_tree(const Volume& volume, const std::string& output, cons
           std::vector<std::vector<Record>> records;
         };
         const uint64_t per_batch = 8;
+        // A stage's exception (a build stopped through its progress callback, a read error) is
+        // kept and the pipeline drained rather than cancelled: TBB drops the batches in flight
+        // at a cancellation without destroying them, which leaked their records.
+        std::exception_ptr failure;
+        std::atomic<bool> failed{false};
+        std::mutex failure_mutex;
+        auto guarded = [&](auto&& work) {
+          if (failed.load(std::memory_order_relaxed)) return;
+          try {
+            work();
+          } catch (...) {
+            std::lock_guard<std::mutex> lock(failure_mutex);
+            if (!failure) failure = std::current_exception();
+            failed = true;
+          }
+        };
         tbb::parallel_pipeline(
             4,
-            tbb::make_filter<void, Batch*>(tbb::filter_mode::serial_in_order,
-                                           [&](tbb::flow_control& fc) -> Batch* {
-                                             if (next_brick >= bricks) {
-                                               fc.stop();
-                                               return nullptr;
-                                             }
-                                             auto* batch = new Batch;
-                                             batch->first = next_brick;
-                                             batch->count = std::min(per_batch, bricks - next_brick);
-                                             next_brick += batch->count;
-                                             return batch;
-                                           }) &
-                tbb::make_filter<Batch*, Batch*>(tbb::filter_mode::parallel,
-                                                 [&](Batch* batch) {
-                                                   batch->records.resize(batch->count);
-                                                   for (uint64_t i = 0; i < batch->count; ++i)
-                                                     records_for_brick(ctx, batch->first + i, batch->records[i]);
-                                                   return batch;
-                                                 }) &
-                tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* batch) {
-                  for (const auto& list : batch->records)
-                    for (const Record& r : list) scatter(r);
-                  progress.advance(batch->count);
-                  delete batch;
+            tbb::make_filter<void, Batch>(tbb::filter_mode::serial_in_order,
+                                          [&](tbb::flow_control& fc) -> Batch {
+                                            Batch batch;
+                                            if (next_brick >= bricks || failed.load()) {
+                                              fc.stop();
+                                              return batch;
+                                            }
+                                            batch.first = next_brick;
+                                            batch.count = std::min(per_batch, bricks - next_brick);
+                                            next_brick += batch.count;
+                                            return batch;
+                                          }) &
+                tbb::make_filter<Batch, Batch>(tbb::filter_mode::parallel,
+                                               [&](Batch batch) {
+                                                 guarded([&] {
+                                                   batch.records.resize(batch.count);
+                                                   for (uint64_t i = 0; i < batch.count; ++i)
+                                                     records_for_brick(ctx, batch.first + i, batch.records[i]);
+                                                 });
+                                                 return batch;
+                                               }) &
+                tbb::make_filter<Batch, void>(tbb::filter_mode::serial_in_order, [&](Batch batch) {
+                  guarded([&] {
+                    for (const auto& list : batch.records)
+                      for (const Record& r : list) scatter(r);
+                    progress.advance(batch.count);
+                  });
                 }));
+        if (failure) std::rethrow_exception(failure);
       }
       out.write_at(h.sections[kSectionLowRefs].offset + w0 * ref_bytes, low_refs.data(), n * ref_bytes);
       out.write_at(h.sections[kSectionHighRefs].offset + w0 * ref_bytes, high_refs.data(), n * ref_bytes);
