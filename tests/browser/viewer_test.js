@@ -207,9 +207,10 @@ async function main() {
 
   await t.step('a missing tree is built in the background with progress, and a tiny budget answers busy', async () => {
     const big = path.join(dir, 'big.vol');
-    // 256³ takes the viewer about 1.2 s to index here: the page (opened before the viewer starts)
-    // must connect while the build is still running, on a machine twice as fast too.
-    lib.run(['generate', 'noise', '--dims', '256', '256', '256', '-o', big]);
+    // 224³ takes about 2.3 s to index here in 14 MB (200³: 0.9 s; under ASan 14 times as long):
+    // the page (opened before the viewer starts) must connect while the build is still running,
+    // on a machine twice as fast too.
+    lib.run(['generate', 'noise', '--dims', '224', '224', '224', '-o', big]);
     const before = fs.readdirSync(dir).sort();
     const bigInfo = JSON.parse(lib.run(['info', big, '--json']));
     const p = await browser.newPage();
@@ -218,7 +219,7 @@ async function main() {
       const seen = [];
       await p.goto(v.url + '#state=' + encodeURIComponent(JSON.stringify({ width: 128, height: 128 })), { waitUntil: 'load' });
       const start = Date.now();
-      while (Date.now() - start < 60000) {
+      while (Date.now() - start < 180000) {  // a bound for a sanitizer build, not a wait
         const st = await p.evaluate(() => ({ overlay: !document.getElementById('overlay').hidden,
                                              text: document.getElementById('overlay-text').textContent,
                                              ready: window.viewer.ready() }));
@@ -245,28 +246,33 @@ async function main() {
 
   await t.step('SIGTERM during a background tree build leaves no file behind', async () => {
     const huge = path.join(dir, 'huge.vol');
-    lib.run(['generate', 'sphere', '--dims', '448', '448', '448', '-o', huge]);
+    // 256³: 1.3 s to index here, 11 s under ASan; what matters is catching its writing phase.
+    lib.run(['generate', 'sphere', '--dims', '256', '256', '256', '-o', huge]);
     const before = fs.readdirSync(dir).sort();
     const v = await lib.startViewer([huge, '--build-tree', 'normal']);
-    // SIGTERM once the build has begun writing its output, not after a fixed sleep that a fast
-    // machine outruns or a slow one never reaches. The output is an unnamed O_TMPFILE in `dir`
-    // (the link reads "DIR/#INODE (deleted)") or, without O_TMPFILE, ".huge.tree.tmp.PID.*".
-    const fdDir = '/proc/' + v.proc.pid + '/fd';
-    const writing = () => {
-      if (fs.readdirSync(dir).some(f => f.startsWith('.huge.tree.tmp.'))) return true;
-      let fds = [];
-      try { fds = fs.readdirSync(fdDir); } catch (e) { return false; }
-      return fds.some(fd => {
-        try { return fs.readlinkSync(path.join(fdDir, fd)).startsWith(path.join(dir, '#')); } catch (e) { return false; }
-      });
-    };
-    const start = Date.now();
-    while (!writing() && !fs.existsSync(path.join(dir, 'huge.tree')) && Date.now() - start < 30000) {
-      await new Promise(r => setTimeout(r, 2));
+    try {
+      // SIGTERM once the build has begun writing its output, not after a fixed sleep that a fast
+      // machine outruns or a slow one never reaches. The output is an unnamed O_TMPFILE in `dir`
+      // (the link reads "DIR/#INODE (deleted)") or, without O_TMPFILE, ".huge.tree.tmp.PID.*".
+      const fdDir = '/proc/' + v.proc.pid + '/fd';
+      const writing = () => {
+        if (fs.readdirSync(dir).some(f => f.startsWith('.huge.tree.tmp.'))) return true;
+        let fds = [];
+        try { fds = fs.readdirSync(fdDir); } catch (e) { return false; }
+        return fds.some(fd => {
+          try { return fs.readlinkSync(path.join(fdDir, fd)).startsWith(path.join(dir, '#')); } catch (e) { return false; }
+        });
+      };
+      const start = Date.now();
+      while (!writing() && !fs.existsSync(path.join(dir, 'huge.tree')) && Date.now() - start < 180000) {
+        await new Promise(r => setTimeout(r, 2));
+      }
+      assert(writing(), 'the build was seen writing its temporary file');
+    } finally {
+      // Stopped whatever happened above: a viewer left running keeps this script from exiting.
+      const code = await lib.stopViewer(v);
+      assert(code === 0, 'exit code ' + code);
     }
-    assert(writing(), 'the build was seen writing its temporary file');
-    const code = await lib.stopViewer(v);
-    assert(code === 0, 'exit code ' + code);
     const after = fs.readdirSync(dir).sort();
     assert(JSON.stringify(after) === JSON.stringify(before), 'left behind: ' + after.filter(f => !before.includes(f)).join(', '));
   });
