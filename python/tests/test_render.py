@@ -113,6 +113,9 @@ def test_long_calls_release_the_gil(torus):
     s = mk.Session(v, t)
     size = 400
     while True:  # calls long enough to hold many ticks, however fast the machine
+        # Timed on the second call at a size: the first at a new size also allocates and faults
+        # in its image, which made a 4 ms render look like 10 ms and the calls below too short.
+        s.render(surfaces=[128], size=size, threads=1)
         t0 = time.perf_counter()
         s.render(surfaces=[128], size=size, threads=1)
         if time.perf_counter() - t0 > 0.01 or size >= 3200:
