@@ -118,6 +118,9 @@ endif()
 add_library(matryoshka_lib STATIC ${library_sources})
 target_include_directories(matryoshka_lib PUBLIC src ${CLI11_INCLUDE_DIR})
 target_compile_options(matryoshka_lib PUBLIC ${arch_flags} -Wall -Wextra -Wno-unused-parameter)
+# The pixel batch's AVX-512 build has fused multiply-adds at hand, which GCC (and clang, within an
+# expression) would contract into; its arithmetic must stay the scalar path's, bit for bit.
+set_source_files_properties(src/render/pixel_batch.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_link_libraries(matryoshka_lib PUBLIC TBB::tbb ${zstd_target} PNG::PNG ZLIB::ZLIB
                       nlohmann_json::nlohmann_json Threads::Threads)
 if(MATRYOSHKA_WITH_OPENVDB)

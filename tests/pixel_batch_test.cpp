@@ -121,10 +121,13 @@ TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
           std::uniform_real_distribution<double> ua(hull.min_a - 1, hull.max_a + 1), ub(hull.min_b - 1, hull.max_b + 1);
           const int32_t i = std::clamp(int32_t(std::floor(a + ua(rng))), 0, int32_t(spec.width) - 1);
           const int32_t j = std::clamp(int32_t(std::floor(b + ub(rng))), 0, int32_t(spec.height) - 1);
-          batch.add(i, j, cell, frame.last_faces(cell), mask & uint32_t(rng() | 1), field, uint32_t(c));
+          // Any non-empty set of the surfaces (the batch tests each pair for its lowest first).
+          uint32_t spans = mask & uint32_t(rng());
+          if (spans == 0) spans = 1u << (rng() % surfaces);
+          batch.add(i, j, cell, frame.last_faces(cell), spans, field, uint32_t(c));
         }
       }
-      PixelBatch scalar = batch, baseline = batch, avx2 = batch;
+      PixelBatch scalar = batch, baseline = batch, avx2 = batch, avx512 = batch;
       const int n_scalar = test_pixel_batch_scalar(frame, scalar);
       const int n_baseline = test_pixel_batch_baseline(frame, baseline);
       ASSERT_EQ(n_baseline, n_scalar) << "trial " << trial;
@@ -132,6 +135,10 @@ TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
       if (pixel_batch_has_avx2()) {
         ASSERT_EQ(test_pixel_batch_avx2(frame, avx2), n_scalar) << "trial " << trial;
         builds.push_back(&avx2);
+      }
+      if (pixel_batch_has_avx512()) {
+        ASSERT_EQ(test_pixel_batch_avx512(frame, avx512), n_scalar) << "trial " << trial;
+        builds.push_back(&avx512);
       }
       met += n_scalar;
       for (int k = 0; k < batch.count; ++k) {

@@ -35,7 +35,7 @@ namespace {
 
 // Two kinds of pass over the pairs (the segment, then each surface's cubic), each a loop of
 // straight-line code over arrays with 8-byte lanes throughout, which is what the vectoriser needs.
-// Compiled twice, for SSE (the build's baseline) and AVX2.
+// Compiled three times, for SSE (the build's baseline), AVX2 and AVX-512.
 __attribute__((always_inline)) inline int batch_kernel(const PixelBatchFrame& frame, PixelBatch& batch) {
   const Camera& cam = *frame.camera;
   const int n = batch.count;
@@ -104,12 +104,31 @@ __attribute__((target("avx2"))) int test_pixel_batch_avx2(const PixelBatchFrame&
   return batch_kernel(frame, batch);
 }
 
+// 512-bit lanes, eight pairs per instruction (GCC would otherwise keep to 256 bits; clang has no
+// such target option and picks its own width). Measured on AMD Zen 5: aneurism frames 4-5% faster
+// than with the AVX2 build, the images byte-identical.
+#if defined(__clang__)
+#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl")))
+#else
+#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl,prefer-vector-width=512")))
+#endif
+MATRYOSHKA_TARGET_AVX512 int test_pixel_batch_avx512(const PixelBatchFrame& frame, PixelBatch& batch) {
+  return batch_kernel(frame, batch);
+}
+
+bool pixel_batch_has_avx512() {
+  static const bool has = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
+                          __builtin_cpu_supports("avx512vl");
+  return has;
+}
+
 bool pixel_batch_has_avx2() {
   static const bool has = __builtin_cpu_supports("avx2");
   return has;
 }
 
 int test_pixel_batch(const PixelBatchFrame& frame, PixelBatch& batch) {
+  if (pixel_batch_has_avx512()) return test_pixel_batch_avx512(frame, batch);
   return pixel_batch_has_avx2() ? test_pixel_batch_avx2(frame, batch) : test_pixel_batch_baseline(frame, batch);
 }
 

@@ -4,8 +4,8 @@
 // its surface, so most pairs end here and only the rest are solved and shaded, one by one.
 //
 // Under a parallel projection all rays share one direction, so every pair runs the same
-// straight-line code: written over arrays, the loop vectorises (an AVX2 build of it is picked at
-// run time where the CPU has it). Pairs come from several cells, because at the sizes that matter a
+// straight-line code: written over arrays, the loop vectorises (an AVX-512 or AVX2 build of it is
+// picked at run time where the CPU has it). Pairs come from several cells, because at the sizes that matter a
 // cell covers only 2-3 pixels. The arithmetic is the scalar path's (CellShader::shade_pixel),
 // operation for operation and without fused multiply-adds, so segments and survivors are bit for
 // bit the same; the clip is the exact test of whether a ray meets a cell, so pixels need only lie
@@ -64,13 +64,15 @@ struct PixelBatchFrame {
   }
 };
 
-// Fills the outputs of every pair. Returns how many pairs' rays meet their cell. Runs the AVX2
-// build of the loop where the CPU has AVX2, the baseline build otherwise; both are exported so
-// tests can hold each to the scalar reference.
+// Fills the outputs of every pair. Returns how many pairs' rays meet their cell. Runs the AVX-512
+// build of the loop where the CPU has AVX-512 (F, DQ, VL), else the AVX2 build where it has AVX2,
+// else the baseline build; all are exported so tests can hold each to the scalar reference.
 int test_pixel_batch(const PixelBatchFrame& frame, PixelBatch& batch);
 int test_pixel_batch_baseline(const PixelBatchFrame& frame, PixelBatch& batch);
 int test_pixel_batch_avx2(const PixelBatchFrame& frame, PixelBatch& batch);  // only where pixel_batch_has_avx2()
+int test_pixel_batch_avx512(const PixelBatchFrame& frame, PixelBatch& batch);  // only where pixel_batch_has_avx512()
 bool pixel_batch_has_avx2();
+bool pixel_batch_has_avx512();
 
 // The same, one pair at a time in plain scalar code (clip_to_cell, Trilinear::along,
 // cubic_has_no_root): the reference the batch is tested against.
