@@ -83,8 +83,9 @@ TEST(PixelBatch, NoRootProofNeverHidesARootOfTheReferenceSolver) {
 }
 
 // Random cameras (axis-aligned ones included, where the clip takes its slab branch), cells near
-// the grid's far faces, several surfaces, pixels around each cell's projection.
-TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
+// the grid's far faces, several surfaces, pixels around each cell's projection; every build the
+// CPU can run (baseline, AVX2, AVX-512).
+TEST(PixelBatch, EveryBuildEqualsTheScalarReferenceBitForBit) {
   std::mt19937 rng(11);
   std::uniform_real_distribution<double> u(-1, 1);
   const Dims dims{40, 33, 21};
@@ -121,7 +122,7 @@ TEST(PixelBatch, BothBuildsEqualTheScalarReferenceBitForBit) {
           std::uniform_real_distribution<double> ua(hull.min_a - 1, hull.max_a + 1), ub(hull.min_b - 1, hull.max_b + 1);
           const int32_t i = std::clamp(int32_t(std::floor(a + ua(rng))), 0, int32_t(spec.width) - 1);
           const int32_t j = std::clamp(int32_t(std::floor(b + ub(rng))), 0, int32_t(spec.height) - 1);
-          // Any non-empty set of the surfaces (the batch tests each pair for its lowest first).
+          // Any non-empty set of the surfaces, not always one holding the first.
           uint32_t spans = mask & uint32_t(rng());
           if (spans == 0) spans = 1u << (rng() % surfaces);
           batch.add(i, j, cell, frame.last_faces(cell), spans, field, uint32_t(c));
