@@ -163,5 +163,76 @@ TEST(PixelBatch, EveryBuildEqualsTheScalarReferenceBitForBit) {
   EXPECT_GT(candidates, met / 10);
 }
 
+// The survivors' simple crossings solved in lanes (solve_root_batch) against bracketed_root, one
+// at a time, bit for bit, in every build the CPU runs: rays through the stiff cells, batches of
+// every fill (lanes left over), and crossings built to take each of the solver's exits (a root on
+// the secant point, Newton leaving the bracket, the iteration count of slow convergence).
+TEST(PixelBatch, RootBatchEqualsBracketedRootBitForBitInEveryBuild) {
+  std::mt19937 rng(23);
+  std::uniform_real_distribution<double> p(0, 1), u(-1, 1);
+  struct Crossing {
+    Cubic f;
+    double length, v0, v1;
+  };
+  std::vector<Crossing> crossings;
+  for (int trial = 0; crossings.size() < 20000 && trial < 2000000; ++trial) {
+    double q = 0.1 * u(rng);
+    double corners[8];
+    stiff_corners(rng, trial, q, corners);
+    if (trial % 7 == 5) q += 1e6;
+    Vec3 d = normalize(Vec3{u(rng), u(rng), u(rng)});
+    if (trial % 5 == 0) d = normalize(Vec3{1, 1e-9 * u(rng), 0});
+    const Vec3 entry{p(rng), p(rng), p(rng)};
+    double length = 1e300;
+    for (int a = 0; a < 3; ++a) {
+      if (d[a] > 0) length = std::min(length, (1 - entry[a]) / d[a]);
+      if (d[a] < 0) length = std::min(length, -entry[a] / d[a]);
+    }
+    if (trial % 11 == 0) length *= 1e-7;
+    Crossing c{Trilinear::from_corners(corners).along(entry, d, q), length, 0, 0};
+    if (simple_crossing(c.f, c.length, c.v0, c.v1)) crossings.push_back(c);
+  }
+  // Exits the random ones may miss: a line whose root is the secant point itself (f = 0 there);
+  // steep cubics where Newton's step leaves the bracket; a nearly double root.
+  for (int k = 0; k < 64; ++k) {
+    Crossing line{{0, 0, 1, -0.5 * (k + 1) / 65.0}, 1, 0, 0};
+    line.v0 = line.f(0), line.v1 = line.f(1);
+    crossings.push_back(line);
+    Crossing steep{{1e6 * (k + 1), -1.5e6 * (k + 1), 0.1, -1e-3}, 1, 0, 0};
+    if (simple_crossing(steep.f, steep.length, steep.v0, steep.v1)) crossings.push_back(steep);
+    Crossing flat{{1, -1.5 + 1e-8 * k, 0.75, -0.125 + 1e-9}, 1, 0, 0};
+    if (simple_crossing(flat.f, flat.length, flat.v0, flat.v1)) crossings.push_back(flat);
+  }
+  std::shuffle(crossings.begin(), crossings.end(), rng);
+  ASSERT_GT(crossings.size(), 10000u);
+  std::vector<void (*)(RootBatch&)> builds{solve_root_batch_baseline, solve_root_batch};
+  if (pixel_batch_has_avx2()) builds.push_back(solve_root_batch_avx2);
+  if (pixel_batch_has_avx512()) builds.push_back(solve_root_batch_avx512);
+  int most_iterations = 0, at_secant = 0;
+  size_t next = 0;
+  for (int fill = 1; next < crossings.size(); fill = fill % RootBatch::kCapacity + 1) {
+    RootBatch batch;
+    std::vector<double> expected;
+    for (; batch.count < fill && next < crossings.size(); ++next) {
+      const Crossing& c = crossings[next];
+      batch.add(c.f, c.length, c.v0, c.v1);
+      int iterations = 0;
+      expected.push_back(bracketed_root(c.f, 0, c.length, c.v0, c.v1, &iterations));
+      most_iterations = std::max(most_iterations, iterations);
+      at_secant += iterations == 1 && c.f(expected.back()) == 0;
+    }
+    for (auto solve : builds) {
+      RootBatch solved = batch;
+      solve(solved);
+      for (int k = 0; k < batch.count; ++k)
+        ASSERT_EQ(std::memcmp(&solved.root[k], &expected[k], 8), 0)
+            << "entry " << next - batch.count + k << ": " << solved.root[k] << " against " << expected[k];
+    }
+  }
+  // Not vacuous: the exits taken include a root hit exactly and a slow convergence.
+  EXPECT_GT(at_secant, 0);
+  EXPECT_GE(most_iterations, 6);
+}
+
 }  // namespace
 }  // namespace matryoshka

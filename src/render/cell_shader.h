@@ -69,6 +69,17 @@ inline bool clip_to_cell(Vec3 o, Vec3 d, Vec3 inverse_d, const uint32_t cell[3],
   return t0 < t1;
 }
 
+// A crossing of a ray segment with a surface, at s along the segment.
+struct SegmentHit {
+  double s;
+  int surface;
+};
+// Into ray order (every renderer sorts a segment's crossings this one way, so ties between
+// surfaces come out the same in all of them).
+inline void sort_hits(SegmentHit* hits, int n) {
+  if (n > 1) std::sort(hits, hits + n, [](const SegmentHit& a, const SegmentHit& b) { return a.s < b.s; });
+}
+
 template <typename T>
 class CellShader {
  public:
@@ -178,11 +189,7 @@ class CellShader {
   // with this arithmetic (a pixel batch's candidates), so it is not tried again.
   void shade_segment(uint32_t surfaces, double t0, Vec3 entry, double length, float* rgba, double* depth,
                      FrameStats& stats, bool unproved = false) {
-    struct Hit {
-      double s;
-      int surface;
-    };
-    Hit hits[3 * 32];
+    SegmentHit hits[3 * 32];
     int n = 0;
     for (uint32_t m = surfaces; m; m &= m - 1) {
       const int s = __builtin_ctz(m);
@@ -200,25 +207,35 @@ class CellShader {
       for (int k = 0; k < r; ++k) hits[n++] = {roots[k], s};
     }
     if (n == 0) return;
-    if (n > 1) std::sort(hits, hits + n, [](const Hit& a, const Hit& b) { return a.s < b.s; });
+    sort_hits(hits, n);
     for (int h = 0; h < n; ++h) {
       if (rgba[3] >= scene_.opaque_threshold) break;
-      const Surface& surface = scene_.surfaces[hits[h].surface];
-      const Vec3 local = entry + camera_.dir * hits[h].s;
-      float shade = 1.0f, specular = 0.0f;
-      if (scene_.shading.enabled) {
-        const Vec3 g = gradient(local);
-        const Vec3 world = normalize(multiply(g, inverse_spacing_));
-        const double ndotl = std::fabs(dot(world, light_));
-        shade = float(scene_.shading.ambient + scene_.shading.diffuse * ndotl);
-        specular = float(scene_.shading.specular * specular_power(ndotl));
-      }
-      const float alpha = surface.opacity * (1 - rgba[3]);
-      for (int c = 0; c < 3; ++c) rgba[c] += alpha * std::min(1.0f, surface.color[c] * shade + specular);
-      rgba[3] += alpha;
-      if (*depth == std::numeric_limits<double>::infinity()) *depth = t0 + hits[h].s;
+      float shade, specular;
+      shading_terms(entry + camera_.dir * hits[h].s, shade, specular);
+      composite_hit(scene_.surfaces[hits[h].surface], shade, specular, t0 + hits[h].s, rgba, depth);
       ++stats.hits;
     }
+  }
+
+  // The light a hit of the current cell at `local` (cell-local coordinates) reflects: the
+  // ambient-plus-diffuse factor and the specular term (1 and 0 without shading).
+  void shading_terms(Vec3 local, float& shade, float& specular) {
+    shade = 1.0f, specular = 0.0f;
+    if (!scene_.shading.enabled) return;
+    const Vec3 g = gradient(local);
+    const Vec3 world = normalize(multiply(g, inverse_spacing_));
+    const double ndotl = std::fabs(dot(world, light_));
+    shade = float(scene_.shading.ambient + scene_.shading.diffuse * ndotl);
+    specular = float(scene_.shading.specular * specular_power(ndotl));
+  }
+
+  // Composites a shaded hit at ray parameter t behind what `rgba` (premultiplied) holds, and
+  // records t in `depth` when it is the pixel's first.
+  static void composite_hit(const Surface& surface, float shade, float specular, double t, float* rgba, double* depth) {
+    const float alpha = surface.opacity * (1 - rgba[3]);
+    for (int c = 0; c < 3; ++c) rgba[c] += alpha * std::min(1.0f, surface.color[c] * shade + specular);
+    rgba[3] += alpha;
+    if (*depth == std::numeric_limits<double>::infinity()) *depth = t;
   }
 
   // ndotl^shininess; a whole exponent (the default 40) by squaring, a tenth of pow's time and

@@ -158,26 +158,37 @@ inline double bracketed_root(const Cubic& f, double lo, double hi, double f_lo, 
   return x;
 }
 
+// The common case of cubic_roots_on_segment: when the four Bernstein coefficients on the segment
+// are each clearly non-zero (the margin of cubic_has_no_root) with exactly one change of sign, f
+// has exactly one root inside, a simple crossing (the Bernstein form diminishes variation: roots
+// <= sign changes, of the same parity), and no entry value near zero: one bracketed solve on the
+// whole segment, without the critical points. True then, with f(0) and f(length) for the solve.
+// (Where f has none inside, that is the general path's own bracket.)
+inline bool simple_crossing(const Cubic& f, double length, double& v0, double& v1) {
+  const auto [b0, b1, b2, b3, margin] = bernstein_on_segment(f, length);
+  if (!(std::fabs(b0) > margin && std::fabs(b1) > margin && std::fabs(b2) > margin && std::fabs(b3) > margin &&
+        int((b0 < 0) != (b1 < 0)) + int((b1 < 0) != (b2 < 0)) + int((b2 < 0) != (b3 < 0)) == 1))
+    return false;
+  v0 = f(0), v1 = f(length);
+  return (v0 < 0 && v1 > 0) || (v0 > 0 && v1 < 0);
+}
+
+// cubic_roots_on_segment without its common case: the segment split at f's critical points.
+inline int cubic_roots_general(const Cubic& f, double length, double out[3]);
+
 // All roots of f in [0, length): crossings and touching (double) roots, ascending. At most 3.
 // A touching root is an interior extremum within rounding of zero whose neighbours lie on its own
 // side (otherwise the two crossings around it are found instead).
 inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
-  // The common case first: when the four Bernstein coefficients on the segment are each clearly
-  // non-zero (the margin of cubic_has_no_root) with exactly one change of sign, f has exactly one
-  // root inside, a simple crossing (the Bernstein form diminishes variation: roots <= sign changes,
-  // of the same parity), and no entry value near zero: one bracketed solve on the whole segment,
-  // without the critical points. Where f has none inside, that is the general path's own bracket.
-  {
-    const auto [b0, b1, b2, b3, margin] = bernstein_on_segment(f, length);
-    if (std::fabs(b0) > margin && std::fabs(b1) > margin && std::fabs(b2) > margin && std::fabs(b3) > margin &&
-        int((b0 < 0) != (b1 < 0)) + int((b1 < 0) != (b2 < 0)) + int((b2 < 0) != (b3 < 0)) == 1) {
-      const double v0 = f(0), v1 = f(length);
-      if ((v0 < 0 && v1 > 0) || (v0 > 0 && v1 < 0)) {
-        out[0] = bracketed_root(f, 0, length, v0, v1);
-        return out[0] < length ? 1 : 0;
-      }
-    }
+  double v0, v1;
+  if (simple_crossing(f, length, v0, v1)) {
+    out[0] = bracketed_root(f, 0, length, v0, v1);
+    return out[0] < length ? 1 : 0;
   }
+  return cubic_roots_general(f, length, out);
+}
+
+inline int cubic_roots_general(const Cubic& f, double length, double out[3]) {
   double split[4];
   int n = 0;
   split[n++] = 0;

@@ -33,7 +33,10 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
-constexpr uint32_t kEarlyDrawRest = 7;  // frames without early drawing after one where it saved nothing
+constexpr uint32_t kEarlyDrawRest = 7;
+// Crossings of a batch's survivors handled in one round: three per surface of every pair, for
+// two surfaces (more take several rounds).
+constexpr int kSurvivorHits = 3 * 2 * PixelBatch::kCapacity;  // frames without early drawing after one where it saved nothing
 
 }  // namespace
 
@@ -67,8 +70,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   opaque_rows.assign(opaque_pixels.size() * kTile, 0);
   std::vector<double> isovalues;
   for (const Surface& surface : scene.surfaces) isovalues.push_back(surface.isovalue);
-  const PixelBatchFrame batch_frame(camera, volume.cell_dims(), isovalues.data(), int(isovalues.size()),
-                                    scene.method == IntersectionMethod::exact);
+  const bool exact = scene.method == IntersectionMethod::exact;
+  std::array<bool, 32> stops_every_ray{};  // surfaces whose first hit makes any pixel opaque
+  for (size_t s = 0; s < scene.surfaces.size() && s < 32; ++s)
+    stops_every_ray[s] = scene.surfaces[s].opacity == 1.0f && scene.opaque_threshold <= 1.0f;
+  const PixelBatchFrame batch_frame(camera, volume.cell_dims(), isovalues.data(), int(isovalues.size()), exact);
   std::vector<CellVisit>& order = workspace.order;
   std::vector<CellVisit>& ready = workspace.ready;
   order.clear();
@@ -259,11 +265,123 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         PixelBatch batch;
         // The cells with pairs in the batch, by tag (at most one per pair).
         std::array<typename CellShader<T>::LoadedCell, PixelBatch::kCapacity> loaded_cells;
+        // The survivors' crossings (shade_survivors): the root each awaits in `roots` (-1: found
+        // already), its shading, and per pair where its crossings begin and end.
+        RootBatch roots;
+        SegmentHit hit[kSurvivorHits];
+        int hit_root[kSurvivorHits];
+        float hit_shade[kSurvivorHits], hit_specular[kSurvivorHits];
+        int survivor[PixelBatch::kCapacity], hit_begin[PixelBatch::kCapacity + 1], hit_end[PixelBatch::kCapacity];
         uint32_t batch_cells = 0;
+        auto opaque_at = [&](int32_t i, int32_t j) { return (rows[j - r.y0] >> (i - r.x0)) & 1; };
+        auto set_opaque = [&](int32_t i, int32_t j) {
+          std::atomic_ref<uint32_t>(rows[j - r.y0]).store(rows[j - r.y0] | 1u << (i - r.x0), std::memory_order_relaxed);
+          ++opaque;
+        };
+        // The exact method's survivors, in passes over many of them at once where shade_segment
+        // takes one at a time (each step of that waits on the last): every crossing found (the
+        // simple ones solved together in lanes), then each crossing's shading, then the
+        // compositing in pair order, which is all that depends on what lies in front. The same
+        // arithmetic as shade_segment, so the same pixels.
+        auto shade_survivors = [&] {
+          int k = 0;
+          while (k < batch.count) {
+            // The pairs with candidates (still not opaque), as many as fit: survivor n is pair
+            // survivor[n], its crossings hit[hit_begin[n], hit_begin[n + 1]). Later passes go
+            // over this list, not over the batch, with no branch on pairs that have nothing.
+            int survivors = 0, hit_count = 0;
+            roots.count = 0;
+            for (; k < batch.count; ++k) {
+              const uint32_t candidates = uint32_t(batch.candidates[k]);
+              if (!candidates || opaque_at(batch.i[k], batch.j[k])) continue;
+              const int surfaces = __builtin_popcount(candidates);
+              if (hit_count + 3 * surfaces > kSurvivorHits || roots.count + surfaces > RootBatch::kCapacity) break;
+              survivor[survivors] = k;
+              hit_begin[survivors++] = hit_count;
+              const Trilinear& field = loaded_cells[batch.tag[k]].field;
+              const Vec3 entry{batch.ex[k], batch.ey[k], batch.ez[k]};
+              const double length = batch.length[k];
+              for (uint32_t m = candidates; m; m &= m - 1) {
+                const int s = __builtin_ctz(m);
+                const Cubic f = field.along(entry, camera.dir, isovalues[s]);
+                double v0, v1;
+                if (simple_crossing(f, length, v0, v1)) {
+                  hit[hit_count] = {0, s};
+                  hit_root[hit_count++] = roots.add(f, length, v0, v1);
+                  continue;
+                }
+                double found[3];
+                const int n = cubic_roots_general(f, length, found);
+                for (int q = 0; q < n; ++q) {
+                  hit[hit_count] = {found[q], s};
+                  hit_root[hit_count++] = -1;
+                }
+              }
+            }
+            hit_begin[survivors] = hit_count;
+            solve_root_batch(roots);
+            // Each survivor's crossings on [0, length) (a simple solve may round onto the far
+            // end) in ray order, cut after the first of a surface of opacity 1: compositing one
+            // gives alpha exactly 1 whatever lies in front (1 - a is exact for a >= 1/2, and
+            // rounds back onto 1 - a within half an ulp of 1 below), so nothing behind it shows.
+            for (int n = 0; n < survivors; ++n) {
+              const int p = survivor[n], begin = hit_begin[n];
+              int kept = 0;
+              for (int h = begin; h < hit_begin[n + 1]; ++h) {
+                SegmentHit c = hit[h];
+                if (hit_root[h] >= 0) {
+                  c.s = roots.root[hit_root[h]];
+                  if (!(c.s < batch.length[p])) continue;
+                }
+                hit[begin + kept++] = c;
+              }
+              sort_hits(hit + begin, kept);
+              for (int h = 0; h < kept; ++h)
+                if (stops_every_ray[hit[begin + h].surface]) {
+                  kept = h + 1;
+                  break;
+                }
+              hit_end[n] = begin + kept;
+            }
+            // The shading of every crossing kept.
+            uint32_t loaded = ~0u;
+            for (int n = 0; n < survivors; ++n) {
+              const int p = survivor[n];
+              if (batch.tag[p] != loaded) {
+                loaded = batch.tag[p];
+                shader.restore(loaded_cells[loaded]);
+              }
+              const Vec3 entry{batch.ex[p], batch.ey[p], batch.ez[p]};
+              for (int h = hit_begin[n]; h < hit_end[n]; ++h)
+                shader.shading_terms(entry + camera.dir * hit[h].s, hit_shade[h], hit_specular[h]);
+            }
+            // Compositing, in traversal order.
+            for (int n = 0; n < survivors; ++n) {
+              const int p = survivor[n];
+              const int32_t i = batch.i[p], j = batch.j[p];
+              if (opaque_at(i, j)) continue;  // since an earlier pair of the batch
+              float* rgba = image.pixel(i, j);
+              double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
+              for (int h = hit_begin[n]; h < hit_end[n]; ++h) {
+                if (rgba[3] >= scene.opaque_threshold) break;
+                CellShader<T>::composite_hit(scene.surfaces[hit[h].surface], hit_shade[h], hit_specular[h],
+                                             batch.t0[p] + hit[h].s, rgba, depth);
+                ++st.hits;
+              }
+              if (rgba[3] >= scene.opaque_threshold) set_opaque(i, j);
+            }
+          }
+        };
         auto flush = [&] {
           if (batch.count == 0) return;
           const int meeting = test_pixel_batch(batch_frame, batch);
           st.pixels_intersected += meeting;
+          if (meeting && exact) {
+            shade_survivors();
+            batch.count = 0;
+            batch_cells = 0;
+            return;
+          }
           uint32_t loaded = ~0u;
           for (int k = 0; meeting && k < batch.count; ++k) {
             if (!batch.candidates[k]) continue;
@@ -279,10 +397,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             double* depth = image.depth.data() + uint64_t(j) * camera.width + i;
             shader.shade_segment(uint32_t(batch.candidates[k]), batch.t0[k], {batch.ex[k], batch.ey[k], batch.ez[k]},
                                  batch.length[k], rgba, depth, st, /*unproved=*/true);
-            if (rgba[3] >= scene.opaque_threshold) {
-              std::atomic_ref<uint32_t>(rows[j - r.y0]).store(rows[j - r.y0] | 1u << (i - r.x0), std::memory_order_relaxed);
-              ++opaque;
-            }
+            if (rgba[3] >= scene.opaque_threshold) set_opaque(i, j);
           }
           batch.count = 0;
           batch_cells = 0;

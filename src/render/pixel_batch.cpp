@@ -2,6 +2,7 @@
 #include "render/pixel_batch.h"
 
 #include <cmath>
+#include <cstring>
 #include <limits>
 
 #include "render/cell_shader.h"
@@ -114,6 +115,46 @@ __attribute__((target("avx2"))) int test_pixel_batch_avx2(const PixelBatchFrame&
 #endif
 MATRYOSHKA_TARGET_AVX512 int test_pixel_batch_avx512(const PixelBatchFrame& frame, PixelBatch& batch) {
   return batch_kernel(frame, batch);
+}
+
+namespace {
+
+// The root batch is padded to a whole number of the widest vectors, eight lanes of 8 bytes.
+constexpr int kRootPadding = 8;
+static_assert(RootBatch::kCapacity % kRootPadding == 0);
+
+}  // namespace
+
+namespace baseline_build {
+#define MATRYOSHKA_ROOT_TARGET
+#define MATRYOSHKA_ROOT_BYTES 16
+#include "render/root_kernel.inc"
+#undef MATRYOSHKA_ROOT_TARGET
+#undef MATRYOSHKA_ROOT_BYTES
+}  // namespace baseline_build
+namespace avx2_build {
+#define MATRYOSHKA_ROOT_TARGET __attribute__((target("avx2")))
+#define MATRYOSHKA_ROOT_BYTES 32
+#include "render/root_kernel.inc"
+#undef MATRYOSHKA_ROOT_TARGET
+#undef MATRYOSHKA_ROOT_BYTES
+}  // namespace avx2_build
+namespace avx512_build {
+#define MATRYOSHKA_ROOT_TARGET MATRYOSHKA_TARGET_AVX512
+#define MATRYOSHKA_ROOT_BYTES 64
+#include "render/root_kernel.inc"
+#undef MATRYOSHKA_ROOT_TARGET
+#undef MATRYOSHKA_ROOT_BYTES
+}  // namespace avx512_build
+
+void solve_root_batch_baseline(RootBatch& batch) { baseline_build::root_kernel(batch); }
+__attribute__((target("avx2"))) void solve_root_batch_avx2(RootBatch& batch) { avx2_build::root_kernel(batch); }
+MATRYOSHKA_TARGET_AVX512 void solve_root_batch_avx512(RootBatch& batch) { avx512_build::root_kernel(batch); }
+
+void solve_root_batch(RootBatch& batch) {
+  if (batch.count == 0) return;
+  if (pixel_batch_has_avx512()) return solve_root_batch_avx512(batch);
+  return pixel_batch_has_avx2() ? solve_root_batch_avx2(batch) : solve_root_batch_baseline(batch);
 }
 
 bool pixel_batch_has_avx512() {

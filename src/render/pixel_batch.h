@@ -1,7 +1,8 @@
 // The front half of the per-pixel work of a run of cells, for many (pixel, cell) pairs at once:
 // the clip of each pixel's ray to its cell, and for every surface the cell spans the cubic along
 // the ray with a proof of "no root" (cubic_has_no_root). Most rays that enter an active cell miss
-// its surface, so most pairs end here and only the rest are solved and shaded, one by one.
+// its surface, so most pairs end here; the rest (the survivors) have their simple crossings
+// solved together too (RootBatch, below) before they are shaded.
 //
 // Under a parallel projection all rays share one direction, so every pair runs the same
 // straight-line code: written over arrays, the loop vectorises (an AVX-512 or AVX2 build of it is
@@ -77,5 +78,33 @@ bool pixel_batch_has_avx512();
 // The same, one pair at a time in plain scalar code (clip_to_cell, Trilinear::along,
 // cubic_has_no_root): the reference the batch is tested against.
 int test_pixel_batch_scalar(const PixelBatchFrame& frame, PixelBatch& batch);
+
+// The back half's common case, for many survivors at once: the one root of each simple crossing
+// (simple_crossing in cubic.h), by bracketed_root's own steps run in lanes. One root at a time,
+// each step waits on the last (a division and a Horner chain) and its branches go either way at
+// random; in lanes the steps of many roots run together and the branches become selections.
+struct RootBatch {
+  static constexpr int kCapacity = 128;
+  int count = 0;
+  // In: the cubic, the segment [0, length] and f at its ends (of opposite signs).
+  double a[kCapacity], b[kCapacity], c[kCapacity], d[kCapacity], length[kCapacity], v0[kCapacity], v1[kCapacity];
+  // Out: bracketed_root(f, 0, length, v0, v1), bit for bit.
+  double root[kCapacity];
+
+  bool full() const { return count == kCapacity; }
+  int add(const Cubic& f, double segment, double f0, double f1) {
+    const int k = count++;
+    a[k] = f.a, b[k] = f.b, c[k] = f.c, d[k] = f.d;
+    length[k] = segment, v0[k] = f0, v1[k] = f1;
+    return k;
+  }
+};
+
+// Fills `root` for every entry, in the widest build the CPU runs (as test_pixel_batch picks). The
+// arrays past `count` are padded to a whole vector (kCapacity is a multiple of eight).
+void solve_root_batch(RootBatch& batch);
+void solve_root_batch_baseline(RootBatch& batch);
+void solve_root_batch_avx2(RootBatch& batch);    // only where pixel_batch_has_avx2()
+void solve_root_batch_avx512(RootBatch& batch);  // only where pixel_batch_has_avx512()
 
 }  // namespace matryoshka
