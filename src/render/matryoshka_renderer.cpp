@@ -298,6 +298,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
               if (hit_count + 3 * surfaces > kSurvivorHits || roots.count + surfaces > RootBatch::kCapacity) break;
               survivor[survivors] = k;
               hit_begin[survivors++] = hit_count;
+              // The pixel is read when it is composited, passes from now.
+              __builtin_prefetch(image.pixel(batch.i[k], batch.j[k]), 1);
+              __builtin_prefetch(image.depth.data() + uint64_t(batch.j[k]) * camera.width + batch.i[k], 1);
               const Trilinear& field = loaded_cells[batch.tag[k]].field;
               const Vec3 entry{batch.ex[k], batch.ey[k], batch.ez[k]};
               const double length = batch.length[k];
@@ -435,7 +438,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
             for (int32_t i = i0; i <= i1; ++i) {
               if ((rows[j - r.y0] >> (i - r.x0)) & 1) continue;
               if (tag == ~0u) tag = batch_cells++;
-              __builtin_prefetch(image.pixel(i, j), 1);  // where a survivor will composite
+              // Where a survivor will composite (the exact method's survivors prefetch their own).
+              if (!exact) __builtin_prefetch(image.pixel(i, j), 1);
               batch.add(i, j, cell, last, active, loaded_cells[tag].field, tag);
               if (batch.full()) {
                 flush();  // empties the batch; the cell moves to slot 0 for its remaining pairs
