@@ -370,7 +370,7 @@ class CellShader {
       const double weight = ((k & 1) ? u : 1 - u) * (((k >> 1) & 1) ? v : 1 - v) * ((k >> 2) ? w : 1 - w);
       g = g + corner_gradient_[k] * weight;
     }
-    if (length(g) == 0) {
+    if (dot(g, g) == 0) {  // length(g) == 0, without the square root
       // Flat gradient field: fall back to the trilinear field's own derivative.
       for (int k = 0; k < 8; ++k) {
         const double sx = (k & 1) ? 1 : -1, sy = ((k >> 1) & 1) ? 1 : -1, sz = (k >> 2) ? 1 : -1;
