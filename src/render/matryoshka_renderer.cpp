@@ -132,7 +132,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     std::vector<uint64_t>& cursor = workspace.part_cursor;  // counts first, then write positions
     std::vector<std::array<int32_t, 4>>& bounds = workspace.bounds;
     reserve_in_huge_pages(bounds, binning_room);
-    bounds.resize(chunk.size());
+    // Grown, never shrunk: every slot a chunk reads it writes first, and shrinking between the
+    // frame's small first chunks and its large ones would zero the regrown part each frame.
+    if (bounds.size() < chunk.size()) bounds.resize(chunk.size());
     // Per part, a count (then write position) per tile and one more slot, where cells that cover
     // no pixel centre go: binning has no branch on it, which would mispredict where cells are
     // smaller than pixels.
@@ -210,7 +212,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       binned = {};  // no copy of the old contents
       reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries + parts, binning_room + binning_room / 4));
     }
-    binned.resize(total_entries + parts);
+    if (binned.size() < total_entries + parts) binned.resize(total_entries + parts);  // grown only, as `bounds`
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
       uint64_t* next = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);
