@@ -356,6 +356,34 @@ TEST(Render, BlockCullingLeavesOutHiddenBlocksAndChangesNoPixel) {
   }
 }
 
+// Where few block tests pass (a sphere's near planes: its front cap is drawn as they are
+// traversed, so little lies behind opaque pixels yet), those tests rest for the next frames and then
+// try again, while the far planes' keep testing; every frame is the same bytes as the first.
+TEST(Render, BlockTestsRestWhereFewPassAndChangeNoPixel) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "s", Field::sphere, {96, 96, 96});
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = {parse_surface("128")};
+  RenderSession session(scene);
+  CameraSpec camera;
+  camera.width = camera.height = 160;
+  const FrameResult first = session.render(camera);
+  ASSERT_GT(first.stats.blocks_tested, 0u);
+  ASSERT_GT(first.stats.block_entries_skipped, 0u) << "the far planes' tests should pass";
+  std::vector<uint64_t> tested;
+  for (int k = 1; k <= 9; ++k) {
+    const FrameResult f = session.render(camera);
+    tested.push_back(f.stats.blocks_tested);
+    EXPECT_GT(f.stats.block_entries_skipped, 0u) << k << ": the far planes go on testing";
+    EXPECT_EQ(f.image.rgba, first.image.rgba) << k;
+    EXPECT_EQ(f.image.depth, first.image.depth) << k;
+  }
+  for (int k = 0; k < 7; ++k) EXPECT_LT(tested[k], first.stats.blocks_tested) << k + 1 << ": the near planes' tests rest";
+  EXPECT_EQ(tested[7], first.stats.blocks_tested) << "trying again after the rest";
+  EXPECT_LT(tested[8], first.stats.blocks_tested);
+}
+
 TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
   ScratchDirectory dir;
   const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});

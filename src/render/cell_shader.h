@@ -33,6 +33,7 @@ struct FrameStats {
   uint64_t layers_skipped = 0;       // inner layers left out whole: their box was already opaque
   uint64_t entries_skipped = 0;      // (cell, surface) entries in those layers, never projected
   uint64_t blocks_skipped = 0;       // blocks of a plane left out: their box was already opaque
+  uint64_t blocks_tested = 0;        // blocks whose box was tested (not while block tests rest)
   uint64_t block_entries_skipped = 0;  // (cell, surface) entries in those blocks, never projected
   uint64_t early_draws = 0;          // layer tests that drew what was pending to test again
   bool prefetched = false;           // the frame requested its bricks ahead (madvise WILLNEED)
@@ -40,6 +41,7 @@ struct FrameStats {
     layers_skipped += o.layers_skipped;
     entries_skipped += o.entries_skipped;
     blocks_skipped += o.blocks_skipped;
+    blocks_tested += o.blocks_tested;
     block_entries_skipped += o.block_entries_skipped;
     cells_visited += o.cells_visited;
     cells_culled += o.cells_culled;

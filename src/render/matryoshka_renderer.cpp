@@ -34,6 +34,8 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
 constexpr uint32_t kEarlyDrawRest = 7;
+constexpr uint64_t kBlockTestPassRate = 8;  // block tests rest where fewer than 1 in this many pass
+constexpr uint32_t kBlockTestRest = 7;      // frames they then rest
 // Crossings of a batch's survivors handled in one round: three per surface of every pair, for
 // two surfaces (more take several rounds).
 constexpr int kSurvivorHits = 3 * 2 * PixelBatch::kCapacity;  // frames without early drawing after one where it saved nothing
@@ -582,11 +584,20 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // show (every cell's pixels lie in it). Near blocks are tested against the buffer as it is;
   // before the first far block everything pending is drawn, since the far planes lie behind all
   // of it and are where most of a closed surface hides.
-  uint64_t blocks_skipped = 0;
-  auto keep_block = [&](const CellBox& box, bool) -> bool {
-    if (!scene.layer_culling) return true;
+  //
+  // A test costs about what drawing one cell it might leave out does, so where few pass (open
+  // surfaces such as aneurism's vessels: 1 test in 20, with blocks of a few cells) they cost more
+  // than they save: after a frame where fewer than 1 in kBlockTestPassRate of the near (or far)
+  // planes' tests passed, the next kBlockTestRest frames do not test those, then try again.
+  uint64_t tested[2] = {0, 0}, passed[2] = {0, 0};  // near, far
+  const bool block_tests[2] = {workspace.block_test_rest[0] == 0, workspace.block_test_rest[1] == 0};
+  for (uint32_t& rest : workspace.block_test_rest)
+    if (rest > 0) --rest;
+  auto keep_block = [&](const CellBox& box, bool far) -> bool {
+    if (!scene.layer_culling || !block_tests[far]) return true;
+    ++tested[far];
     if (!box_is_covered(box)) return true;
-    ++blocks_skipped;
+    ++passed[far];
     return false;
   };
   // The traversal appends to `order` itself (never touched while a plane is being appended); a
@@ -606,7 +617,10 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       },
       enter_layer, keep_block);
   draw_pending();
-  total.blocks_skipped = blocks_skipped;
+  for (int far = 0; far < 2; ++far)
+    if (tested[far] > 0 && passed[far] * kBlockTestPassRate < tested[far]) workspace.block_test_rest[far] = kBlockTestRest;
+  total.blocks_skipped = passed[0] + passed[1];
+  total.blocks_tested = tested[0] + tested[1];
   total.block_entries_skipped = block_entries_skipped;
   total.early_draws = early_drawn;
   for (const FrameStats& s : local_stats) total.add(s);

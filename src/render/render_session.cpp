@@ -290,6 +290,7 @@ nlohmann::json run_render_job(RenderSession& session, const RenderJob& job, Fram
                       {"layers_skipped", f.stats.layers_skipped}, {"entries_skipped", f.stats.entries_skipped},
                       {"early_draws", f.stats.early_draws},
                       {"blocks_skipped", f.stats.blocks_skipped}, {"block_entries_skipped", f.stats.block_entries_skipped},
+                      {"blocks_tested", f.stats.blocks_tested},
                       {"prefetched", f.stats.prefetched},
                       {"cells_no_pixel", f.stats.cells_no_pixel}, {"pixels_intersected", f.stats.pixels_intersected},
                       {"hits", f.stats.hits}, {"level", f.level}});

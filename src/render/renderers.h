@@ -35,6 +35,7 @@ struct MatryoshkaWorkspace {
   std::vector<uint8_t> brick_requested;           // bricks prefetched this frame
   bool prefetch_next_frame = false;               // set after a frame that took major page faults
   uint32_t early_draw_rest = 0;                   // frames left whose layer tests do not draw early
+  uint32_t block_test_rest[2] = {0, 0};           // frames left without block tests, near and far planes
   size_t chunk_visits = size_t(1) << 16;          // traversal visits drawn per chunk (16 bytes each)
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
