@@ -105,6 +105,18 @@ TEST(Render, SeveralTransparentSurfacesMatchReference) {
     expect_matches_reference(v, surfaces, c, "ml az " + std::to_string(c.azimuth) + " el " + std::to_string(c.elevation));
 }
 
+// All 32 surfaces a scene may have, translucent and nested: a pixel batch's survivors then have
+// more crossings than one round of them holds, so they are solved and shaded in several.
+TEST(Render, ThirtyTwoTranslucentSurfacesMatchReference) {
+  ScratchDirectory dir;
+  const std::string v = make_volume(dir, "ml", Field::marschner_lobb, {41, 41, 41});
+  std::vector<Surface> surfaces;
+  for (int s = 0; s < 32; ++s)
+    surfaces.push_back(Surface{20.0 + 7.0 * s, {0.3f + 0.02f * s, 0.5f, 0.9f - 0.02f * s}, s == 31 ? 1.0f : 0.15f});
+  for (const CameraSpec& c : views(64))
+    expect_matches_reference(v, surfaces, c, "32 surfaces, az " + std::to_string(c.azimuth) + " el " + std::to_string(c.elevation));
+}
+
 TEST(Render, AnisotropicSpacingAndThinVolumes) {
   ScratchDirectory dir;
   const std::string a = make_volume(dir, "aniso", Field::torus, {30, 28, 20}, VoxelType::u8, {3.2, 3.2, 1.5});

@@ -33,12 +33,12 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
-constexpr uint32_t kEarlyDrawRest = 7;
+constexpr uint32_t kEarlyDrawRest = 7;  // frames without early drawing after one where it saved nothing
 constexpr uint64_t kBlockTestPassRate = 8;  // block tests rest where fewer than 1 in this many pass
 constexpr uint32_t kBlockTestRest = 7;      // frames they then rest
 // Crossings of a batch's survivors handled in one round: three per surface of every pair, for
 // two surfaces (more take several rounds).
-constexpr int kSurvivorHits = 3 * 2 * PixelBatch::kCapacity;  // frames without early drawing after one where it saved nothing
+constexpr int kSurvivorHits = 3 * 2 * PixelBatch::kCapacity;
 
 }  // namespace
 
@@ -269,8 +269,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         PixelBatch batch;
         // The cells with pairs in the batch, by tag (at most one per pair).
         std::array<typename CellShader<T>::LoadedCell, PixelBatch::kCapacity> loaded_cells;
-        // The survivors' crossings (shade_survivors): the root each awaits in `roots` (-1: found
-        // already), its shading, and per pair where its crossings begin and end.
+        // The survivors' crossings (shade_survivors): each one's root awaited in `roots` (-1:
+        // found already) and its shading; per survivor, its pair and where its crossings begin and
+        // end.
         RootBatch roots;
         SegmentHit hit[kSurvivorHits];
         int hit_root[kSurvivorHits];
