@@ -122,9 +122,7 @@ target_compile_options(matryoshka_lib PUBLIC ${arch_flags} -Wall -Wextra -Wno-un
 # expression) would contract into; its arithmetic must stay the scalar path's, bit for bit. Its
 # loops select between values computed in every lane, which GCC does only for operations it may
 # assume do not trap (a division in a lane that discards it): no value changes, only the flags.
-# Its 512-bit vector types pass between inlined helpers, which GCC warns changes an ABI (-Wpsabi):
-# no such call is ever made.
-set_source_files_properties(src/render/pixel_batch.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math;-Wno-psabi")
+set_source_files_properties(src/render/pixel_batch.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math")
 target_link_libraries(matryoshka_lib PUBLIC TBB::tbb ${zstd_target} PNG::PNG ZLIB::ZLIB
                       nlohmann_json::nlohmann_json Threads::Threads)
 if(MATRYOSHKA_WITH_OPENVDB)

@@ -174,20 +174,6 @@ inline bool simple_crossing(const Cubic& f, double length, double& v0, double& v
 }
 
 // cubic_roots_on_segment without its common case: the segment split at f's critical points.
-inline int cubic_roots_general(const Cubic& f, double length, double out[3]);
-
-// All roots of f in [0, length): crossings and touching (double) roots, ascending. At most 3.
-// A touching root is an interior extremum within rounding of zero whose neighbours lie on its own
-// side (otherwise the two crossings around it are found instead).
-inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
-  double v0, v1;
-  if (simple_crossing(f, length, v0, v1)) {
-    out[0] = bracketed_root(f, 0, length, v0, v1);
-    return out[0] < length ? 1 : 0;
-  }
-  return cubic_roots_general(f, length, out);
-}
-
 inline int cubic_roots_general(const Cubic& f, double length, double out[3]) {
   double split[4];
   int n = 0;
@@ -219,6 +205,18 @@ inline int cubic_roots_general(const Cubic& f, double length, double out[3]) {
     if ((v < 0 && w > 0) || (v > 0 && w < 0)) push(bracketed_root(f, split[k], split[k + 1], v, w));
   }
   return roots;
+}
+
+// All roots of f in [0, length): crossings and touching (double) roots, ascending. At most 3.
+// A touching root is an interior extremum within rounding of zero whose neighbours lie on its own
+// side (otherwise the two crossings around it are found instead).
+inline int cubic_roots_on_segment(const Cubic& f, double length, double out[3]) {
+  double v0, v1;
+  if (simple_crossing(f, length, v0, v1)) {
+    out[0] = bracketed_root(f, 0, length, v0, v1);
+    return out[0] < length ? 1 : 0;
+  }
+  return cubic_roots_general(f, length, out);
 }
 
 }  // namespace matryoshka

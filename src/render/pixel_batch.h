@@ -91,7 +91,6 @@ struct RootBatch {
   // Out: bracketed_root(f, 0, length, v0, v1), bit for bit.
   double root[kCapacity];
 
-  bool full() const { return count == kCapacity; }
   int add(const Cubic& f, double segment, double f0, double f1) {
     const int k = count++;
     a[k] = f.a, b[k] = f.b, c[k] = f.c, d[k] = f.d;
