@@ -36,10 +36,7 @@ struct MatryoshkaWorkspace {
   bool prefetch_next_frame = false;               // set after a frame that took major page faults
   uint32_t early_draw_rest = 0;                   // frames left whose layer tests do not draw early
   uint32_t block_test_rest[2] = {0, 0};           // frames left without block tests, near and far planes
-  // Traversal visits drawn per chunk at most (16 bytes each; the frame's first chunks are smaller,
-  // doubling up to it): 2^17 rather than 2^16 takes 2% off the 1024³ sphere's frames, with half
-  // the chunk passes (a tile sort and three parallel steps each), for 4 MB more of buffers.
-  size_t chunk_visits = size_t(1) << 17;
+  size_t chunk_visits = size_t(1) << 16;          // traversal visits drawn per chunk (16 bytes each)
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace);
