@@ -40,6 +40,21 @@ constexpr uint32_t kBlockTestRest = 7;      // frames they then rest
 // two surfaces (more take several rounds).
 constexpr int kSurvivorHits = 3 * 2 * PixelBatch::kCapacity;
 
+// Whether bits `span` are set in every one of rows[j0..j1] (j0 <= j1): the occlusion test of a
+// cell's box on a tile's opaque bits. Up to four rows without a branch (the last row read again
+// in place of those past it), since whether a box is covered, and after how many rows it shows
+// it is not, goes either way at random.
+inline bool rows_cover(const uint32_t* rows, int32_t j0, int32_t j1, uint32_t span) {
+  if (j1 - j0 >= 4) {
+    for (int32_t j = j0; j <= j1; ++j)
+      if ((rows[j] & span) != span) return false;
+    return true;
+  }
+  uint32_t all = rows[j0];
+  for (int32_t k = 1; k < 4; ++k) all &= rows[std::min(j0 + k, j1)];
+  return (all & span) == span;
+}
+
 }  // namespace
 
 void reset_image(Image& image, uint32_t width, uint32_t height) {
@@ -425,9 +440,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
           // Occlusion test over the bounding box, on the tile's opaque bits.
           const uint32_t width = uint32_t(i1 - i0 + 1);
           const uint32_t span = (width >= 32 ? ~0u : ((1u << width) - 1)) << (i0 - r.x0);
-          bool covered = true;
-          for (int32_t j = j0; j <= j1 && covered; ++j) covered = (rows[j - r.y0] & span) == span;
-          if (covered) {
+          if (rows_cover(rows, p.j0, p.j1, span)) {
             ++st.cells_culled;
             continue;
           }
