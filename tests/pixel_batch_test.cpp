@@ -90,7 +90,7 @@ TEST(PixelBatch, EveryBuildEqualsTheScalarReferenceBitForBit) {
   std::uniform_real_distribution<double> u(-1, 1);
   const Dims dims{40, 33, 21};
   const Dims cells{dims[0] - 1, dims[1] - 1, dims[2] - 1};
-  uint64_t compared = 0, met = 0, candidates = 0;
+  uint64_t compared = 0, met = 0, candidates = 0, cubics_compared = 0;
   for (int trial = 0; trial < 400; ++trial) {
     CameraSpec spec;
     spec.width = 64 + rng() % 64;
@@ -154,6 +154,15 @@ TEST(PixelBatch, EveryBuildEqualsTheScalarReferenceBitForBit) {
           EXPECT_EQ(std::memcmp(&v->ex[k], &scalar.ex[k], 8), 0);
           EXPECT_EQ(std::memcmp(&v->ey[k], &scalar.ey[k], 8), 0);
           EXPECT_EQ(std::memcmp(&v->ez[k], &scalar.ez[k], 8), 0);
+          // The cubics the survivors' solve reads instead of forming them: Trilinear::along's
+          // bits, for every candidate surface that has a slot.
+          for (int s = 0; s < PixelBatch::kCubicSurfaces && exact; ++s) {
+            if (!((scalar.candidates[k] >> s) & 1)) continue;
+            const double* got[4] = {&v->fa[s][k], &v->fb[s][k], &v->fc[s][k], &v->fd[s][k]};
+            const double* want[4] = {&scalar.fa[s][k], &scalar.fb[s][k], &scalar.fc[s][k], &scalar.fd[s][k]};
+            for (int q = 0; q < 4; ++q) EXPECT_EQ(std::memcmp(got[q], want[q], 8), 0) << "trial " << trial << " pair " << k;
+            cubics_compared += v == builds[0];
+          }
         }
       }
     }
@@ -161,6 +170,7 @@ TEST(PixelBatch, EveryBuildEqualsTheScalarReferenceBitForBit) {
   // Not vacuous: many pairs meet their cell, and many of those are left for the solver.
   EXPECT_GT(met, compared / 8);
   EXPECT_GT(candidates, met / 10);
+  EXPECT_GT(cubics_compared, candidates / 8);
 }
 
 // The survivors' simple crossings solved in lanes (solve_root_batch) against bracketed_root, one

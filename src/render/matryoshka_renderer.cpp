@@ -326,7 +326,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
               const double length = batch.length[k];
               for (uint32_t m = candidates; m; m &= m - 1) {
                 const int s = __builtin_ctz(m);
-                const Cubic f = field.along(entry, camera.dir, isovalues[s]);
+                const Cubic f = s < PixelBatch::kCubicSurfaces
+                                    ? Cubic{batch.fa[s][k], batch.fb[s][k], batch.fc[s][k], batch.fd[s][k]}
+                                    : field.along(entry, camera.dir, isovalues[s]);
                 double v0, v1;
                 if (simple_crossing(f, length, v0, v1)) {
                   hit[hit_count] = {0, s};

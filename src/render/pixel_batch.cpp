@@ -1,6 +1,7 @@
 // Batched clip and no-root proof for (pixel, cell) pairs (see pixel_batch.h).
 #include "render/pixel_batch.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -85,11 +86,17 @@ __attribute__((always_inline)) inline int batch_kernel(const PixelBatchFrame& fr
       for (int k = 0; k < n; ++k) batch.candidates[k] |= (valid[k] & (batch.surfaces[k] >> s)) << s;
       continue;
     }
+    const int slot = std::min(s, PixelBatch::kCubicSurfaces);
+    double* out_a = batch.fa[slot];
+    double* out_b = batch.fb[slot];
+    double* out_c = batch.fc[slot];
+    double* out_d = batch.fd[slot];
     for (int k = 0; k < n; ++k) {
       const double c[8] = {batch.c[0][k], batch.c[1][k], batch.c[2][k], batch.c[3][k],
                            batch.c[4][k], batch.c[5][k], batch.c[6][k], batch.c[7][k]};
       double fa, fb, fc, fd;
       Trilinear::cubic_along(c, batch.ex[k], batch.ey[k], batch.ez[k], dx, dy, dz, q, fa, fb, fc, fd);
+      out_a[k] = fa, out_b[k] = fb, out_c[k] = fc, out_d[k] = fd;
       const uint64_t maybe = valid[k] & (batch.surfaces[k] >> s) & (no_root(fa, fb, fc, fd, batch.length[k]) ^ 1);
       batch.candidates[k] |= maybe << s;
     }
@@ -192,6 +199,9 @@ int test_pixel_batch_scalar(const PixelBatchFrame& frame, PixelBatch& batch) {
     for (uint64_t m = batch.surfaces[k]; m; m &= m - 1) {
       const int s = __builtin_ctzll(m);
       const Cubic f = field.along(entry, cam.dir, frame.isovalues[s]);
+      if (frame.prove_no_root && s < PixelBatch::kCubicSurfaces) {
+        batch.fa[s][k] = f.a, batch.fb[s][k] = f.b, batch.fc[s][k] = f.c, batch.fd[s][k] = f.d;
+      }
       if (!frame.prove_no_root || !cubic_has_no_root(f, t1 - t0)) batch.candidates[k] |= uint64_t(1) << s;
     }
   }

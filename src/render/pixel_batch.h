@@ -36,6 +36,12 @@ struct PixelBatch {
   // the surfaces whose crossing is not ruled out (0 when the ray misses the cell or all of them).
   double t0[kCapacity], length[kCapacity], ex[kCapacity], ey[kCapacity], ez[kCapacity];
   uint64_t candidates[kCapacity];
+  // The exact method's cubic along each pair's segment for the first kCubicSurfaces surfaces
+  // (Trilinear::along's bits; set where the surface is a candidate), which the survivors' solve
+  // then need not form again. Slot kCubicSurfaces takes the other surfaces' and is never read.
+  static constexpr int kCubicSurfaces = 2;
+  double fa[kCubicSurfaces + 1][kCapacity], fb[kCubicSurfaces + 1][kCapacity], fc[kCubicSurfaces + 1][kCapacity],
+      fd[kCubicSurfaces + 1][kCapacity];
 
   bool full() const { return count == kCapacity; }
   void add(int32_t pi, int32_t pj, const uint32_t cell[3], uint64_t last_faces, uint32_t cell_surfaces,
