@@ -13,8 +13,8 @@ namespace matryoshka {
 
 // Reserves room for n values in v (at least its capacity stays n), over huge pages when the
 // buffer is large. The spare 2 MiB lets the aligned range cover the whole buffer.
-template <typename T>
-void reserve_in_huge_pages(std::vector<T>& v, uint64_t n) {
+template <typename T, typename Allocator>
+void reserve_in_huge_pages(std::vector<T, Allocator>& v, uint64_t n) {
   constexpr uint64_t kHuge = uint64_t(2) << 20;
   if (v.capacity() >= n) return;
   if (n * sizeof(T) < 2 * kHuge) {

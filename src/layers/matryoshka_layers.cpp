@@ -186,7 +186,7 @@ uint64_t MatryoshkaLayers::bytes() const {
   return n;
 }
 
-uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, std::vector<CellVisit>& out,
+uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList& out,
                                        const BlockFilter& keep_block, bool far) const {
   const auto& list = planes_[l * 6 + plane];
   if (list.empty()) return 0;
@@ -259,7 +259,7 @@ uint64_t MatryoshkaLayers::entries_from(uint64_t first) const {
   return inner_entries_[std::min(first, layers_)];
 }
 
-uint64_t MatryoshkaLayers::traverse(Vec3 d, std::vector<CellVisit>& out, const std::function<void(bool far_next)>& progress,
+uint64_t MatryoshkaLayers::traverse(Vec3 d, VisitList& out, const std::function<void(bool far_next)>& progress,
                                     const std::function<bool(uint64_t layer)>& enter, const BlockFilter& keep_block) const {
   if (!finished_) throw Error("internal: layers traversed before finish()");
   const int near_x = d.x >= 0 ? kPlaneXLow : kPlaneXHigh, far_x = near_x ^ 1;
@@ -288,7 +288,7 @@ uint64_t MatryoshkaLayers::traverse(Vec3 d, std::vector<CellVisit>& out, const s
 
 uint64_t MatryoshkaLayers::traverse(Vec3 d, const std::function<void(std::span<const CellVisit>)>& visit,
                                     const std::function<bool(uint64_t layer)>& enter, const BlockFilter& keep_block) const {
-  std::vector<CellVisit> batch;
+  VisitList batch;
   auto flush = [&] {
     if (!batch.empty()) visit(std::span<const CellVisit>(batch.data(), batch.size()));
     batch.clear();

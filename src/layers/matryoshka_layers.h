@@ -7,7 +7,10 @@
 #include <array>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <span>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "render/vec3.h"
@@ -23,6 +26,30 @@ struct CellVisit {
   uint32_t x, y, z;
   uint32_t surfaces;
 };
+
+// An allocator whose resize leaves new elements of a trivial type unset (default-, not
+// value-initialised), for buffers whose every added slot is written next.
+template <typename T>
+struct UninitialisedAllocator : std::allocator<T> {
+  template <typename U>
+  struct rebind {
+    using other = UninitialisedAllocator<U>;
+  };
+  UninitialisedAllocator() = default;
+  template <typename U>
+  UninitialisedAllocator(const UninitialisedAllocator<U>&) noexcept {}
+  template <typename U>
+  void construct(U* p) noexcept(std::is_nothrow_default_constructible_v<U>) {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <typename U, typename... Args>
+  void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+};
+// The traversal's output: it grows by a whole plane, then is cut back to what the plane emitted,
+// and zeroing each plane's room first cost about 1.5% of aneurism's frames.
+using VisitList = std::vector<CellVisit, UninitialisedAllocator<CellVisit>>;
 
 // Cells [low, high] per axis; empty when low > high on an axis.
 struct CellBox {
@@ -80,7 +107,7 @@ class MatryoshkaLayers {
   // progress(far_next) is called after each layer's planes and once before the first far plane
   // (far_next true); the caller may take and clear what `out` holds there and in enter(l), but
   // not in keep_block, which runs while a plane is being appended to `out`.
-  uint64_t traverse(Vec3 direction, std::vector<CellVisit>& out, const std::function<void(bool far_next)>& progress,
+  uint64_t traverse(Vec3 direction, VisitList& out, const std::function<void(bool far_next)>& progress,
                     const std::function<bool(uint64_t layer)>& enter = {}, const BlockFilter& keep_block = {}) const;
   // (cell, surface) entries of layers [first, layer_count()) (after finish()): what skipping from
   // `first` leaves out.
@@ -92,7 +119,7 @@ class MatryoshkaLayers {
 
  private:
   uint64_t key(const ActiveCell& c, int plane, uint32_t surface) const;
-  uint64_t visit_plane(uint64_t layer, int plane, Vec3 direction, std::vector<CellVisit>& out,
+  uint64_t visit_plane(uint64_t layer, int plane, Vec3 direction, VisitList& out,
                        const BlockFilter& keep_block, bool far) const;
 
   Dims cells_;

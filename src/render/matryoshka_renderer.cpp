@@ -92,8 +92,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   for (size_t s = 0; s < scene.surfaces.size() && s < 32; ++s)
     stops_every_ray[s] = scene.surfaces[s].opacity == 1.0f && scene.opaque_threshold <= 1.0f;
   const PixelBatchFrame batch_frame(camera, volume.cell_dims(), isovalues.data(), int(isovalues.size()), exact);
-  std::vector<CellVisit>& order = workspace.order;
-  std::vector<CellVisit>& ready = workspace.ready;
+  VisitList& order = workspace.order;
+  VisitList& ready = workspace.ready;
   order.clear();
   ready.clear();
   // At their full size at once: growing by doubling would touch (and fault in) twice the memory.
@@ -136,7 +136,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   // The traversal is rendered a chunk at a time: each tile takes the chunk's cells in order, so
   // every tile (and pixel) sees the same front-to-back sequence as with the whole order at once,
   // while the order and the tile lists stay bounded by the chunk, not the active cell count.
-  auto draw = [&](std::vector<CellVisit>& chunk) {
+  auto draw = [&](VisitList& chunk) {
     if (chunk.empty()) return;
     // Binning, a counting sort in parallel parts: part k projects its share of the chunk and
     // counts its cells per tile; then each part writes its cells into one array where a tile's

@@ -23,7 +23,7 @@ struct ProjectedCell {
 };
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
-  std::vector<CellVisit> order;                   // one chunk of the traversal
+  VisitList order;                                // one chunk of the traversal
   std::vector<ProjectedCell> binned;              // that chunk's cells by screen tile (a counting sort)
   std::vector<uint64_t> tile_start;               // tile t's cells: binned[tile_start[t], tile_start[t + 1])
   std::vector<uint64_t> part_cursor;              // per (binning part, tile): the next slot of binned
@@ -31,7 +31,7 @@ struct MatryoshkaWorkspace {
   std::vector<std::array<int32_t, 4>> bounds;     // per visit of the chunk: its pixel box (i0 > i1: none)
   std::vector<uint32_t> opaque;                   // opaque pixels per tile so far
   std::vector<uint32_t> opaque_rows;              // the same pixels as bits, one word per tile row
-  std::vector<CellVisit> ready;                   // the previous chunk, drawn while `order`'s bricks load
+  VisitList ready;                                // the previous chunk, drawn while `order`'s bricks load
   std::vector<uint8_t> brick_requested;           // bricks prefetched this frame
   bool prefetch_next_frame = false;               // set after a frame that took major page faults
   uint32_t early_draw_rest = 0;                   // frames left whose layer tests do not draw early
