@@ -123,6 +123,7 @@ target_compile_options(matryoshka_lib PUBLIC ${arch_flags} -Wall -Wextra -Wno-un
 # loops select between values computed in every lane, which GCC does only for operations it may
 # assume do not trap (a division in a lane that discards it): no value changes, only the flags.
 set_source_files_properties(src/render/pixel_batch.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math")
+set_source_files_properties(src/render/cell_projection.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math")
 target_link_libraries(matryoshka_lib PUBLIC TBB::tbb ${zstd_target} PNG::PNG ZLIB::ZLIB
                       nlohmann_json::nlohmann_json Threads::Threads)
 if(MATRYOSHKA_WITH_OPENVDB)

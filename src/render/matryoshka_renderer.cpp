@@ -14,12 +14,9 @@
 
 #include "render/renderers.h"
 
-#if defined(__SSE4_1__)
-#include <immintrin.h>
-#endif
-
 #include "core/huge_pages.h"
 #include "core/resource_usage.h"
+#include "render/cell_projection.h"
 #include "render/cube_hull.h"
 #include "render/pixel_batch.h"
 
@@ -75,6 +72,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace) {
   reset_image(image, camera.width, camera.height);
   const CubeHull hull = project_unit_cube(camera);
+  const CellProjection projection(camera, hull);
   const Vec3 zero{0, 0, 0};
   const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
   const Vec3 sx = camera.screen_x, sy = camera.screen_y;
@@ -112,7 +110,6 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   if (prefetch) workspace.brick_requested.assign(volume.grid().brick_count(), 0);
   FrameStats total;
   tbb::enumerable_thread_specific<FrameStats> local_stats;
-  const double eps = 1e-9;
   // Pixel bounds [x0, x1] x [y0, y1] of tile t, and whether every pixel of a rectangle is opaque:
   // shared by the per-cell occlusion test and the layer-level one.
   struct TileRect {
@@ -160,46 +157,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     auto part_range = [&](uint32_t part) {
       return std::pair<size_t, size_t>{chunk.size() * part / parts, chunk.size() * (part + 1) / parts};
     };
-    // The projection of both screen axes at once: pixel centres at i + 0.5 inside
-    // [a + min_a, a + max_a], and the same for b, the scalar arithmetic lane by lane. Clamped onto
-    // [0, size] and [-1, size - 1]: empty exactly when the rectangle covers no pixel centre on
-    // screen, and in range for the integer conversion whatever the camera.
-    auto project = [&](const CellVisit& c, bool& empty) {
-#if defined(__SSE4_1__)
-      const __m128d p = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_set_pd(b0, a0), _mm_mul_pd(_mm_set_pd(sy.x, sx.x), _mm_set1_pd(double(c.x)))),
-                                              _mm_mul_pd(_mm_set_pd(sy.y, sx.y), _mm_set1_pd(double(c.y)))),
-                                   _mm_mul_pd(_mm_set_pd(sy.z, sx.z), _mm_set1_pd(double(c.z))));
-      const __m128d half = _mm_set1_pd(0.5), e = _mm_set1_pd(eps);
-      __m128d lo = _mm_round_pd(_mm_sub_pd(_mm_sub_pd(_mm_add_pd(p, _mm_set_pd(hull.min_b, hull.min_a)), half), e), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
-      __m128d hi = _mm_round_pd(_mm_add_pd(_mm_sub_pd(_mm_add_pd(p, _mm_set_pd(hull.max_b, hull.max_a)), half), e), _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
-      lo = _mm_min_pd(_mm_max_pd(lo, _mm_setzero_pd()), _mm_set_pd(double(camera.height), double(camera.width)));
-      hi = _mm_min_pd(_mm_max_pd(hi, _mm_set1_pd(-1.0)), _mm_set_pd(double(camera.height) - 1, double(camera.width) - 1));
-      alignas(16) int32_t l[4], h[4];
-      _mm_store_si128(reinterpret_cast<__m128i*>(l), _mm_cvttpd_epi32(lo));
-      _mm_store_si128(reinterpret_cast<__m128i*>(h), _mm_cvttpd_epi32(hi));
-#else
-      const double p[2] = {a0 + sx.x * c.x + sx.y * c.y + sx.z * c.z, b0 + sy.x * c.x + sy.y * c.y + sy.z * c.z};
-      const double hull_min[2] = {hull.min_a, hull.min_b}, hull_max[2] = {hull.max_a, hull.max_b};
-      const double size[2] = {double(camera.width), double(camera.height)};
-      int32_t l[2], h[2];
-      for (int k = 0; k < 2; ++k) {
-        l[k] = int32_t(std::clamp(std::ceil(p[k] + hull_min[k] - 0.5 - eps), 0.0, size[k]));
-        h[k] = int32_t(std::clamp(std::floor(p[k] + hull_max[k] - 0.5 + eps), -1.0, size[k] - 1));
-      }
-#endif
-      empty = (l[0] > h[0]) | (l[1] > h[1]);
-      return std::array<int32_t, 4>{l[0], h[0], l[1], h[1]};
-    };
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
       uint64_t* counts = cursor.data() + uint64_t(part) * stride;
-      uint64_t no_pixel = 0;
       const auto [begin, end] = part_range(part);
+      const uint64_t no_pixel = project_cells(projection, chunk.data() + begin, end - begin, bounds.data() + begin);
       for (size_t v = begin; v < end; ++v) {
-        bool empty;
-        std::array<int32_t, 4> box = project(chunk[v], empty);
-        if (empty) box = {1, 0, 1, 0};
-        no_pixel += empty;
-        bounds[v] = box;
+        const std::array<int32_t, 4>& box = bounds[v];
+        const bool empty = box[0] > box[1];  // {1, 0, 1, 0}
         const uint32_t tx0 = uint32_t(box[0]) / kTile, tx1 = uint32_t(box[1]) / kTile;
         const uint32_t ty0 = uint32_t(box[2]) / kTile, ty1 = uint32_t(box[3]) / kTile;
         if (tx0 == tx1 && ty0 == ty1) {  // most cells: a few pixels, one tile (or none)
