@@ -292,7 +292,10 @@ std::pair<FrameResult, FrameResult> render_with_and_without_culling(RenderSessio
 }
 
 // Layer-level occlusion leaves out whole inner layers only when what they could show is already
-// covered: a filled noise scene where it triggers renders to the same bytes without it.
+// covered: a filled noise scene where it triggers renders to the same bytes without it. Whether a
+// test passes depends on what has been drawn by then, and with two threads a chunk may still be
+// being drawn beside the traversal (under load, no view here skipped); with one, a chunk is drawn
+// where the traversal waits for it, so what a test sees, and whether some view skips, is fixed.
 TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
   ScratchDirectory dir;
   const std::string volume = make_volume(dir, "n", Field::noise, {128, 128, 128});
@@ -301,17 +304,20 @@ TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
   scene.surfaces = {parse_surface("30")};
   Scene without = scene;
   without.layer_culling = false;
-  RenderSession culled(scene), full(without);
-  uint64_t skipped = 0;
-  for (double azimuth : {30.0, 120.0, 210.0, 300.0}) {
-    const auto [a, b] = render_with_and_without_culling(culled, full, azimuth, CameraSpec{}.elevation, 256);
-    EXPECT_EQ(b.stats.layers_skipped, 0u);
-    if (a.stats.entries_skipped > 0) {
-      EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled, b.stats.cells_visited + b.stats.cells_culled) << azimuth;
+  for (int threads : {1, 0}) {
+    ThreadLimit limit(threads);
+    RenderSession culled(scene), full(without);
+    uint64_t skipped = 0;
+    for (double azimuth : {30.0, 120.0, 210.0, 300.0}) {
+      const auto [a, b] = render_with_and_without_culling(culled, full, azimuth, CameraSpec{}.elevation, 256);
+      EXPECT_EQ(b.stats.layers_skipped, 0u);
+      if (a.stats.entries_skipped > 0) {
+        EXPECT_LT(a.stats.cells_visited + a.stats.cells_culled, b.stats.cells_visited + b.stats.cells_culled) << azimuth;
+      }
+      skipped += a.stats.entries_skipped;
     }
-    skipped += a.stats.entries_skipped;
+    if (threads == 1) EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
   }
-  EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
 }
 
 // Where a layer test drew early and still failed (surfaces that never cover what lies inside), the

@@ -25,7 +25,7 @@ struct CellProjection {
 // For cells[0, n): the pixel centres i + 0.5 in [a + min_a, a + max_a] (a the cell corner's
 // screen position), and the same for j, widened by 1e-9 of a pixel, clamped onto the image:
 // out[k] = {i0, i1, j0, j1}, or {1, 0, 1, 0} when the box covers no pixel centre on the image.
-// Returns how many covered none. Every build gives the same boxes as the scalar one.
+// Returns how many covered none. Every build gives the same boxes as the baseline one.
 uint64_t project_cells(const CellProjection& p, const CellVisit* cells, size_t n, std::array<int32_t, 4>* out);
 uint64_t project_cells_baseline(const CellProjection& p, const CellVisit* cells, size_t n, std::array<int32_t, 4>* out);
 uint64_t project_cells_avx2(const CellProjection& p, const CellVisit* cells, size_t n, std::array<int32_t, 4>* out);
