@@ -316,7 +316,9 @@ TEST(Render, LayerCullingSkipsInnerLayersAndChangesNoPixel) {
       }
       skipped += a.stats.entries_skipped;
     }
-    if (threads == 1) EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
+    if (threads == 1) {
+      EXPECT_GT(skipped, 0u) << "the scene should let some view skip inner layers";
+    }
   }
 }
 

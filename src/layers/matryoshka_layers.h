@@ -7,12 +7,10 @@
 #include <array>
 #include <cstdint>
 #include <functional>
-#include <memory>
 #include <span>
-#include <type_traits>
-#include <utility>
 #include <vector>
 
+#include "core/uninitialised_allocator.h"
 #include "render/vec3.h"
 #include "tree/active_cell.h"
 #include "volume/volume_format.h"
@@ -27,29 +25,9 @@ struct CellVisit {
   uint32_t surfaces;
 };
 
-// An allocator whose resize leaves new elements of a trivial type unset (default-, not
-// value-initialised), for buffers whose every added slot is written next.
-template <typename T>
-struct UninitialisedAllocator : std::allocator<T> {
-  template <typename U>
-  struct rebind {
-    using other = UninitialisedAllocator<U>;
-  };
-  UninitialisedAllocator() = default;
-  template <typename U>
-  UninitialisedAllocator(const UninitialisedAllocator<U>&) noexcept {}
-  template <typename U>
-  void construct(U* p) noexcept(std::is_nothrow_default_constructible_v<U>) {
-    ::new (static_cast<void*>(p)) U;
-  }
-  template <typename U, typename... Args>
-  void construct(U* p, Args&&... args) {
-    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
-  }
-};
 // The traversal's output: it grows by a whole plane, then is cut back to what the plane emitted,
 // and zeroing each plane's room first cost about 1.5% of aneurism's frames.
-using VisitList = std::vector<CellVisit, UninitialisedAllocator<CellVisit>>;
+using VisitList = UninitialisedVector<CellVisit>;
 
 // Cells [low, high] per axis; empty when low > high on an axis.
 struct CellBox {

@@ -4,7 +4,7 @@
 #include <algorithm>
 #include <cmath>
 
-#include "render/pixel_batch.h"  // pixel_batch_has_avx2 / avx512: the same run-time choice
+#include "render/pixel_batch.h"  // the same run-time choice of build (pixel_batch_has_avx2 / avx512)
 
 namespace matryoshka {
 
@@ -68,12 +68,7 @@ __attribute__((target("avx2"))) uint64_t project_cells_avx2(const CellProjection
                                                             std::array<int32_t, 4>* out) {
   return kernel(p, cells, n, out);
 }
-#if defined(__clang__)
-__attribute__((target("avx512f,avx512dq,avx512vl")))
-#else
-__attribute__((target("avx512f,avx512dq,avx512vl,prefer-vector-width=512")))
-#endif
-uint64_t project_cells_avx512(const CellProjection& p, const CellVisit* cells, size_t n, std::array<int32_t, 4>* out) {
+MATRYOSHKA_TARGET_AVX512 uint64_t project_cells_avx512(const CellProjection& p, const CellVisit* cells, size_t n, std::array<int32_t, 4>* out) {
   return kernel(p, cells, n, out);
 }
 

@@ -72,10 +72,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace) {
   reset_image(image, camera.width, camera.height);
   const CubeHull hull = project_unit_cube(camera);
+  // The screen's linear forms, which binning projects cells with and the layer and block tests
+  // project boxes with: one source, so a box's rectangle holds its cells' exactly.
   const CellProjection projection(camera, hull);
-  const Vec3 zero{0, 0, 0};
-  const double a0 = camera.screen_a(zero), b0 = camera.screen_b(zero);
-  const Vec3 sx = camera.screen_x, sy = camera.screen_y;
+  const double a0 = projection.a0, b0 = projection.b0;
+  const Vec3 sx{projection.ax, projection.ay, projection.az}, sy{projection.bx, projection.by, projection.bz};
   const uint32_t tiles_x = (camera.width + kTile - 1) / kTile, tiles_y = (camera.height + kTile - 1) / kTile;
   // Opaque pixels per tile, carried from chunk to chunk.
   std::vector<uint32_t>& opaque_pixels = workspace.opaque;
@@ -141,14 +142,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // at full size, rather than a growing list per tile, costs no reallocation or page faults.
     const uint64_t tile_count = uint64_t(tiles_x) * tiles_y;
     const uint32_t parts = uint32_t(std::clamp<uint64_t>(chunk.size() / 4096, 1, uint64_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
-    std::vector<ProjectedCell>& binned = workspace.binned;
+    auto& binned = workspace.binned;
     std::vector<uint64_t>& tile_start = workspace.tile_start;
     std::vector<uint64_t>& cursor = workspace.part_cursor;  // counts first, then write positions
-    std::vector<std::array<int32_t, 4>>& bounds = workspace.bounds;
+    auto& bounds = workspace.bounds;  // resized without zeroing: every slot a chunk reads it writes first
     reserve_in_huge_pages(bounds, binning_room);
-    // Grown, never shrunk: every slot a chunk reads it writes first, and shrinking between the
-    // frame's small first chunks and its large ones would zero the regrown part each frame.
-    if (bounds.size() < chunk.size()) bounds.resize(chunk.size());
+    bounds.resize(chunk.size());
     // Per part, a count (then write position) per tile and one more slot, where cells that cover
     // no pixel centre go: binning has no branch on it, which would mispredict where cells are
     // smaller than pixels.
@@ -193,7 +192,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       binned = {};  // no copy of the old contents
       reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries + parts, binning_room + binning_room / 4));
     }
-    if (binned.size() < total_entries + parts) binned.resize(total_entries + parts);  // grown only, as `bounds`
+    binned.resize(total_entries + parts);  // not zeroed, as `bounds`
     tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
       uint64_t* next = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);

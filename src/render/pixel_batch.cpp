@@ -112,14 +112,8 @@ __attribute__((target("avx2"))) int test_pixel_batch_avx2(const PixelBatchFrame&
   return batch_kernel(frame, batch);
 }
 
-// 512-bit lanes, eight pairs per instruction (GCC would otherwise keep to 256 bits; clang has no
-// such target option and picks its own width). Measured on AMD Zen 5: aneurism frames 4-5% faster
-// than with the AVX2 build, the images byte-identical.
-#if defined(__clang__)
-#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl")))
-#else
-#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl,prefer-vector-width=512")))
-#endif
+// 512-bit lanes, eight pairs per instruction (MATRYOSHKA_TARGET_AVX512). Measured on AMD Zen 5:
+// aneurism frames 4-5% faster than with the AVX2 build, the images byte-identical.
 MATRYOSHKA_TARGET_AVX512 int test_pixel_batch_avx512(const PixelBatchFrame& frame, PixelBatch& batch) {
   return batch_kernel(frame, batch);
 }

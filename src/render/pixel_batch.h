@@ -81,6 +81,15 @@ int test_pixel_batch_avx512(const PixelBatchFrame& frame, PixelBatch& batch);  /
 bool pixel_batch_has_avx2();
 bool pixel_batch_has_avx512();
 
+// The target of every AVX-512 build picked by pixel_batch_has_avx512 (here and in
+// cell_projection.cpp): 512-bit lanes, which GCC would otherwise keep to 256 bits (clang has no
+// such option and picks its own width).
+#if defined(__clang__)
+#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl")))
+#else
+#define MATRYOSHKA_TARGET_AVX512 __attribute__((target("avx512f,avx512dq,avx512vl,prefer-vector-width=512")))
+#endif
+
 // The same, one pair at a time in plain scalar code (clip_to_cell, Trilinear::along,
 // cubic_has_no_root): the reference the batch is tested against.
 int test_pixel_batch_scalar(const PixelBatchFrame& frame, PixelBatch& batch);

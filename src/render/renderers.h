@@ -5,6 +5,7 @@
 #include <array>
 #include <vector>
 
+#include "core/uninitialised_allocator.h"
 #include "layers/matryoshka_layers.h"
 #include "render/camera.h"
 #include "render/cell_shader.h"
@@ -24,11 +25,11 @@ struct ProjectedCell {
 // Buffers a session keeps between frames so a frame allocates nothing.
 struct MatryoshkaWorkspace {
   VisitList order;                                // one chunk of the traversal
-  std::vector<ProjectedCell> binned;              // that chunk's cells by screen tile (a counting sort)
+  UninitialisedVector<ProjectedCell> binned;      // that chunk's cells by screen tile (a counting sort)
   std::vector<uint64_t> tile_start;               // tile t's cells: binned[tile_start[t], tile_start[t + 1])
   std::vector<uint64_t> part_cursor;              // per (binning part, tile): the next slot of binned
   std::vector<uint32_t> tile_order;               // the chunk's tiles with cells, the busiest first
-  std::vector<std::array<int32_t, 4>> bounds;     // per visit of the chunk: its pixel box (i0 > i1: none)
+  UninitialisedVector<std::array<int32_t, 4>> bounds;  // per visit of the chunk: its pixel box (i0 > i1: none)
   std::vector<uint32_t> opaque;                   // opaque pixels per tile so far
   std::vector<uint32_t> opaque_rows;              // the same pixels as bits, one word per tile row
   VisitList ready;                                // the previous chunk, drawn while `order`'s bricks load
