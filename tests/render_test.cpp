@@ -458,16 +458,22 @@ TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
 // The shading gradients: at every corner of every cell, the central difference of the voxels
 // around it (one-sided at the volume's faces, zero across an axis one voxel thick), as a plain
 // loop over Volume::voxel computes it. Small bricks and odd sizes put most 4x4x4 blocks across
-// bricks, where the shader copies the block in runs, one brick lookup each.
+// bricks, where the shader copies the block in runs, one brick lookup each; larger bricks put
+// most inside one brick, where bytes take a vector path of their own.
 TEST(Render, ShadingGradientsAreCentralDifferencesAcrossBricksAndFaces) {
   ScratchDirectory dir;
   std::mt19937 random(7);
+  struct Case {
+    Dims dims;
+    uint32_t brick_edge;
+  };
   for (const VoxelType type : {VoxelType::u8, VoxelType::f32})
-    for (const Dims dims : {Dims{13, 10, 9}, Dims{6, 1, 5}}) {
+    for (const Case test : {Case{{13, 10, 9}, 4}, Case{{6, 1, 5}, 4}, Case{{37, 35, 34}, 16}}) {
+      const Dims dims = test.dims;
       VolumeDescription d;
       d.dims = dims;
       d.type = type;
-      d.brick_edge = 4;
+      d.brick_edge = test.brick_edge;
       const std::string path = dir.path("gradients.vol");
       std::filesystem::remove(path);
       {
