@@ -520,6 +520,84 @@ TEST(Render, ShadingGradientsAreCentralDifferencesAcrossBricksAndFaces) {
     }
 }
 
+// The light a hit reflects (ambient + diffuse |n . l|, specular |n . l|^shininess for the unit
+// world-space normal n of the interpolated gradient, l the headlight) against the textbook formula
+// in long double, from gradients of Volume::voxel: for whole, odd and fractional exponents,
+// anisotropic spacings at both ends of the format's range, and values whose gradients' squares
+// overflow or underflow double (where the shader rescales before normalising).
+TEST(Render, ShadingTermsArePhongOfTheUnitWorldNormal) {
+  ScratchDirectory dir;
+  std::mt19937 random(11);
+  const Dims dims{9, 8, 7};
+  const std::array<double, 3> spacings[] = {{1, 2.5, 0.5}, {1e-100, 3e-95, 1e-98}, {1e100, 1e95, 2e99}};
+  for (const double scale : {1.0, 1e-300, 1e300, 1e-160, 1e160})
+    for (const std::array<double, 3>& spacing : spacings) {
+      VolumeDescription d;
+      d.dims = dims;
+      d.type = VoxelType::f64;
+      d.spacing = spacing;
+      d.brick_edge = 4;
+      const std::string path = dir.path("shading.vol");
+      std::filesystem::remove(path);
+      {
+        std::vector<double> voxels(dims[0] * dims[1] * dims[2]);
+        for (double& v : voxels) v = double(int(random() % 2001) - 1000) / 1000.0 * scale;
+        VolumeWriter w(path, d);
+        w.write_slices(voxels.data(), dims[2]);
+        w.finish();
+      }
+      const Volume volume(path);
+      for (const double shininess : {40.0, 7.0, 12.5}) {
+        Scene scene;
+        scene.shading.shininess = shininess;
+        const Camera camera = make_camera(scene.camera, volume.dims(), volume.header().spacing);
+        const long double light[3] = {-camera.world_dir.x, -camera.world_dir.y, -camera.world_dir.z};
+        CellShader<double> shader(volume, camera, scene);
+        std::uniform_real_distribution<double> unit(0, 1);
+        const Dims cells = volume.cell_dims();
+        int checked = 0;
+        for (uint64_t z = 0; z < cells[2]; ++z)
+          for (uint64_t y = 0; y < cells[1]; ++y)
+            for (uint64_t x = 0; x < cells[0]; ++x) {
+              shader.load(uint32_t(x), uint32_t(y), uint32_t(z), 0);
+              for (int sample = 0; sample < 3; ++sample) {
+                const double local[3] = {unit(random), unit(random), unit(random)};
+                long double g[3] = {0, 0, 0};
+                for (int k = 0; k < 8; ++k) {
+                  const uint64_t c[3] = {x + (k & 1), y + ((k >> 1) & 1), z + (k >> 2)};
+                  long double weight = 1;
+                  for (int a = 0; a < 3; ++a) weight *= ((k >> a) & 1) ? local[a] : 1.0L - local[a];
+                  for (int a = 0; a < 3; ++a) {
+                    uint64_t lo[3] = {c[0], c[1], c[2]}, hi[3] = {c[0], c[1], c[2]};
+                    lo[a] = c[a] > 0 ? c[a] - 1 : 0;
+                    hi[a] = c[a] + 1 < dims[a] ? c[a] + 1 : c[a];
+                    const long double difference = (long double)volume.voxel(hi[0], hi[1], hi[2]) - volume.voxel(lo[0], lo[1], lo[2]);
+                    g[a] += weight * difference / (long double)(hi[a] - lo[a]);
+                  }
+                }
+                long double norm = 0, along = 0;
+                for (int a = 0; a < 3; ++a) {
+                  const long double world = g[a] / spacing[a];
+                  norm += world * world;
+                  along += world * light[a];
+                }
+                if (norm == 0) continue;  // the flat-gradient fallback: not this test's subject
+                const long double ndotl = std::fabs(along) / std::sqrt(norm);
+                float shade, specular;
+                shader.shading_terms({local[0], local[1], local[2]}, shade, specular);
+                const std::string where = std::to_string(x) + " " + std::to_string(y) + " " + std::to_string(z) +
+                                          " scale " + std::to_string(std::log10(scale)) + " spacing " + std::to_string(spacing[0]) +
+                                          " shininess " + std::to_string(shininess);
+                ASSERT_NEAR(shade, scene.shading.ambient + scene.shading.diffuse * ndotl, 1e-6) << where;
+                ASSERT_NEAR(specular, scene.shading.specular * std::pow(ndotl, (long double)shininess), 1e-6) << where;
+                ++checked;
+              }
+            }
+        EXPECT_GT(checked, 1000);
+      }
+    }
+}
+
 // Quantized data whose isovalue is a stored value has plateaus: here 127 for x < 9, 128 on
 // x = 9, 129 beyond, so at q = 128 the first surface a +x ray meets is the plane x = 9,
 // a face between cells. The ray enters the cell beyond that face a rounding error inside it,

@@ -92,6 +92,7 @@ class CellShader {
     const auto& s = volume.header().spacing;
     inverse_spacing_ = {1 / s[0], 1 / s[1], 1 / s[2]};
     light_ = -camera.world_dir;
+    inverse_spacing_shape_ = inverse_spacing_ * (1 / std::max({inverse_spacing_.x, inverse_spacing_.y, inverse_spacing_.z}));
     // The march step is given in cell widths; convert to ray-parameter units.
     march_step_ = scene.march_step / std::max(1e-300, length(camera.dir));
     const double n = scene.shading.shininess;
@@ -225,10 +226,15 @@ class CellShader {
     shade = 1.0f, specular = 0.0f;
     if (!scene_.shading.enabled) return;
     const Vec3 g = gradient(local);
-    const Vec3 world = normalize(multiply(g, inverse_spacing_));
-    const double ndotl = std::fabs(dot(world, light_));
+    // cos^2 = (n . l)^2 for the world-space normal n = g' / |g'|, g' = g / spacing, as
+    // (g' . l)^2 / |g'|^2: no normalised vector, and the specular power starts from the square
+    // while the square root for the diffuse term runs beside it.
+    const Vec3 world = multiply(g, inverse_spacing_);
+    const double norm2 = dot(world, world), d = dot(world, light_);
+    const double cos2 = norm2 >= 1e-200 && norm2 <= 1e200 ? std::min(1.0, d * d / norm2) : rescaled_cos2(g);
+    const double ndotl = std::sqrt(cos2);
     shade = float(scene_.shading.ambient + scene_.shading.diffuse * ndotl);
-    specular = float(scene_.shading.specular * specular_power(ndotl));
+    specular = float(scene_.shading.specular * specular_power(ndotl, cos2));
   }
 
   // Composites a shaded hit at ray parameter t behind what `rgba` (premultiplied) holds, and
@@ -240,13 +246,25 @@ class CellShader {
     if (*depth == std::numeric_limits<double>::infinity()) *depth = t;
   }
 
-  // ndotl^shininess; a whole exponent (the default 40) by squaring, a tenth of pow's time and
-  // within a few ulps of it, far below the float the shade is stored in.
-  double specular_power(double x) const {
+  // The same where |g'|^2 leaves double's normal range (or g is zero: cos^2 = 0), from g and the
+  // spacing each divided by its largest component: one of g's is then 1 and the spacing's lie in
+  // [1e-6, 1] (formats/volume.md bounds the spacing ratio), so nothing can overflow or vanish.
+  double rescaled_cos2(Vec3 g) const {
+    const double m = std::max({std::fabs(g.x), std::fabs(g.y), std::fabs(g.z)});
+    if (!(m > 0) || !std::isfinite(m)) return 0.0;
+    const Vec3 unit = multiply({g.x / m, g.y / m, g.z / m}, inverse_spacing_shape_);  // / m: 1 / m may overflow
+    const double d = dot(unit, light_);
+    return std::min(1.0, d * d / dot(unit, unit));
+  }
+
+  // x^shininess given x and x^2; a whole exponent (the default 40) by squaring from x^2, a tenth
+  // of pow's time and within a few ulps of it, far below the float the shade is stored in.
+  double specular_power(double x, double x2) const {
     if (!whole_shininess_) return std::pow(x, scene_.shading.shininess);
-    double result = 1;
-    for (uint32_t e = uint32_t(scene_.shading.shininess); e; e >>= 1, x *= x)
-      if (e & 1) result *= x;
+    const uint32_t e = uint32_t(scene_.shading.shininess);
+    double result = e & 1 ? x : 1.0;
+    for (uint32_t h = e >> 1; h; h >>= 1, x2 *= x2)
+      if (h & 1) result *= x2;
     return result;
   }
 
@@ -420,12 +438,12 @@ class CellShader {
   Vec3 gradient(Vec3 local) {
     if (!gradients_ready_) compute_gradients();
     const double u = std::clamp(local.x, 0.0, 1.0), v = std::clamp(local.y, 0.0, 1.0), w = std::clamp(local.z, 0.0, 1.0);
-    Vec3 g;
-    for (int k = 0; k < 8; ++k) {
-      const double weight = ((k & 1) ? u : 1 - u) * (((k >> 1) & 1) ? v : 1 - v) * ((k >> 2) ? w : 1 - w);
-      g = g + corner_gradient_[k] * weight;
-    }
-    if (dot(g, g) == 0) {  // length(g) == 0, without the square root
+    const double U[2] = {1 - u, u}, V[2] = {1 - v, v}, W[2] = {1 - w, w};
+    const double uv[4] = {U[0] * V[0], U[1] * V[0], U[0] * V[1], U[1] * V[1]};
+    Vec3 part[4];
+    for (int k = 0; k < 4; ++k) part[k] = corner_gradient_[k] * (uv[k] * W[0]) + corner_gradient_[k + 4] * (uv[k] * W[1]);
+    Vec3 g = (part[0] + part[1]) + (part[2] + part[3]);
+    if (g.x == 0 && g.y == 0 && g.z == 0) {  // (not dot(g, g) == 0, which a tiny gradient underflows to)
       // Flat gradient field: fall back to the trilinear field's own derivative.
       for (int k = 0; k < 8; ++k) {
         const double sx = (k & 1) ? 1 : -1, sy = ((k >> 1) & 1) ? 1 : -1, sz = (k >> 2) ? 1 : -1;
@@ -442,7 +460,7 @@ class CellShader {
   const Camera& camera_;
   const Scene& scene_;
   Dims dims_, cells_;
-  Vec3 inverse_dir_, inverse_spacing_, light_;
+  Vec3 inverse_dir_, inverse_spacing_, inverse_spacing_shape_, light_;
   uint32_t cell_[3] = {0, 0, 0};
   double corner_[8] = {};
   Trilinear trilinear_{};
