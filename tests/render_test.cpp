@@ -598,6 +598,47 @@ TEST(Render, ShadingTermsArePhongOfTheUnitWorldNormal) {
     }
 }
 
+// Where the central differences vanish at all 8 corners (values alternating along x: every
+// interior difference spans two equal voxels) the shader falls back to the trilinear field's own
+// derivative, here +-10 along x: the normal is the x axis, |n . l| = |l.x|, at any point.
+TEST(Render, FlatGradientsShadeWithTheFieldsDerivative) {
+  ScratchDirectory dir;
+  const Dims dims{8, 6, 5};
+  VolumeDescription d;
+  d.dims = dims;
+  d.type = VoxelType::u8;
+  d.spacing = {2, 1, 0.5};
+  const std::string path = dir.path("flat.vol");
+  {
+    std::vector<uint8_t> voxels(dims[0] * dims[1] * dims[2]);
+    for (size_t n = 0; n < voxels.size(); ++n) voxels[n] = uint8_t((n % dims[0]) % 2 * 10);
+    VolumeWriter w(path, d);
+    w.write_slices(voxels.data(), dims[2]);
+    w.finish();
+  }
+  const Volume volume(path);
+  Scene scene;
+  const Camera camera = make_camera(scene.camera, volume.dims(), volume.header().spacing);
+  const double lx = std::fabs(camera.world_dir.x);
+  CellShader<uint8_t> shader(volume, camera, scene);
+  std::mt19937 random(3);
+  std::uniform_real_distribution<double> unit(0, 1);
+  int checked = 0;
+  for (uint32_t x = 1; x + 2 < dims[0]; ++x)  // cells whose 8 corners all have two x neighbours
+    for (uint32_t y = 0; y + 1 < dims[1]; ++y)
+      for (uint32_t z = 0; z + 1 < dims[2]; ++z) {
+        shader.load(x, y, z, 0);
+        const Vec3* g = shader.corner_gradients();
+        for (int k = 0; k < 8; ++k) ASSERT_EQ(g[k].x, 0.0);
+        float shade, specular;
+        shader.shading_terms({unit(random), unit(random), unit(random)}, shade, specular);
+        ASSERT_NEAR(shade, scene.shading.ambient + scene.shading.diffuse * lx, 1e-6) << x << " " << y << " " << z;
+        ASSERT_NEAR(specular, scene.shading.specular * std::pow(lx, scene.shading.shininess), 1e-6);
+        ++checked;
+      }
+  EXPECT_EQ(checked, 5 * 5 * 4);
+}
+
 // Quantized data whose isovalue is a stored value has plateaus: here 127 for x < 9, 128 on
 // x = 9, 129 beyond, so at q = 128 the first surface a +x ray meets is the plane x = 9,
 // a face between cells. The ray enters the cell beyond that face a rounding error inside it,

@@ -103,7 +103,6 @@ class CellShader {
   // its voxels (pixel batches shade cells after the next ones were loaded).
   struct LoadedCell {
     uint32_t cell[3];
-    double corner[8];
     Trilinear field;
   };
 
@@ -123,6 +122,7 @@ class CellShader {
     const uint64_t row = b.extent[0], slice = uint64_t(b.extent[0]) * b.extent[1];
     const T* p = reinterpret_cast<const T*>(b.data) + (z - b.origin[2]) * slice + (y - b.origin[1]) * row + (x - b.origin[0]);
     double mn = std::numeric_limits<double>::infinity(), mx = -mn;
+    double corner[8];
 #if defined(__SSE4_1__)
     if constexpr (std::is_same_v<T, uint8_t>) {
       // The four corner pairs (2 bytes each) into one register, widened and converted two at a
@@ -133,10 +133,10 @@ class CellShader {
       std::memcpy(&packed, pair, 8);
       const __m128i bytes = _mm_cvtsi64_si128(int64_t(packed));
       const __m128i low = _mm_cvtepu8_epi32(bytes), high = _mm_cvtepu8_epi32(_mm_srli_si128(bytes, 4));
-      _mm_storeu_pd(out.corner + 0, _mm_cvtepi32_pd(low));
-      _mm_storeu_pd(out.corner + 2, _mm_cvtepi32_pd(_mm_srli_si128(low, 8)));
-      _mm_storeu_pd(out.corner + 4, _mm_cvtepi32_pd(high));
-      _mm_storeu_pd(out.corner + 6, _mm_cvtepi32_pd(_mm_srli_si128(high, 8)));
+      _mm_storeu_pd(corner + 0, _mm_cvtepi32_pd(low));
+      _mm_storeu_pd(corner + 2, _mm_cvtepi32_pd(_mm_srli_si128(low, 8)));
+      _mm_storeu_pd(corner + 4, _mm_cvtepi32_pd(high));
+      _mm_storeu_pd(corner + 6, _mm_cvtepi32_pd(_mm_srli_si128(high, 8)));
       // The range on the bytes themselves: three 1-cycle steps, not a chain of eight double
       // min/max (where cells are smaller than pixels, the cell's first use of its loads).
       __m128i lo = _mm_min_epu8(bytes, _mm_srli_epi64(bytes, 32)), hi = _mm_max_epu8(bytes, _mm_srli_epi64(bytes, 32));
@@ -150,15 +150,15 @@ class CellShader {
       for (int r = 0; r < 4; ++r) {  // the corner pairs along x, one load each
         T v[2];
         std::memcpy(v, p + (r & 1) * row + (r >> 1) * slice, sizeof v);
-        out.corner[2 * r] = double(v[0]);
-        out.corner[2 * r + 1] = double(v[1]);
+        corner[2 * r] = double(v[0]);
+        corner[2 * r + 1] = double(v[1]);
       }
       for (int k = 0; k < 8; ++k) {
-        mn = std::min(mn, out.corner[k]);
-        mx = std::max(mx, out.corner[k]);
+        mn = std::min(mn, corner[k]);
+        mx = std::max(mx, corner[k]);
       }
     }
-    out.field = Trilinear::from_corners(out.corner);
+    out.field = Trilinear::from_corners(corner);
     uint32_t active = 0;
     for (uint32_t m = candidates; m; m &= m - 1) {
       const int s = __builtin_ctz(m);
@@ -169,7 +169,6 @@ class CellShader {
   }
   void restore(const LoadedCell& in) {
     std::copy(in.cell, in.cell + 3, cell_);
-    std::copy(in.corner, in.corner + 8, corner_);
     trilinear_ = in.field;
     gradients_ready_ = false;
   }
@@ -444,14 +443,11 @@ class CellShader {
     for (int k = 0; k < 4; ++k) part[k] = corner_gradient_[k] * (uv[k] * W[0]) + corner_gradient_[k + 4] * (uv[k] * W[1]);
     Vec3 g = (part[0] + part[1]) + (part[2] + part[3]);
     if (g.x == 0 && g.y == 0 && g.z == 0) {  // (not dot(g, g) == 0, which a tiny gradient underflows to)
-      // Flat gradient field: fall back to the trilinear field's own derivative.
-      for (int k = 0; k < 8; ++k) {
-        const double sx = (k & 1) ? 1 : -1, sy = ((k >> 1) & 1) ? 1 : -1, sz = (k >> 2) ? 1 : -1;
-        const double wx = ((k >> 1) & 1 ? v : 1 - v) * ((k >> 2) ? w : 1 - w);
-        const double wy = ((k & 1) ? u : 1 - u) * ((k >> 2) ? w : 1 - w);
-        const double wz = ((k & 1) ? u : 1 - u) * ((k >> 1) & 1 ? v : 1 - v);
-        g = g + Vec3{sx * wx, sy * wy, sz * wz} * corner_[k];
-      }
+      // Flat gradient field: fall back to the trilinear field's own derivative, from its
+      // coefficients (f = c0 + c1 x + c2 y + c3 z + c4 xy + c5 yz + c6 xz + c7 xyz).
+      const double* c = trilinear_.c;
+      g = {c[1] + c[4] * v + c[6] * w + c[7] * v * w, c[2] + c[4] * u + c[5] * w + c[7] * u * w,
+           c[3] + c[5] * v + c[6] * u + c[7] * u * v};
     }
     return g;
   }
@@ -462,7 +458,6 @@ class CellShader {
   Dims dims_, cells_;
   Vec3 inverse_dir_, inverse_spacing_, inverse_spacing_shape_, light_;
   uint32_t cell_[3] = {0, 0, 0};
-  double corner_[8] = {};
   Trilinear trilinear_{};
   double march_step_ = 0.25;
   Vec3 corner_gradient_[8];
