@@ -255,6 +255,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         int hit_root[kSurvivorHits];
         float hit_shade[kSurvivorHits], hit_specular[kSurvivorHits];
         int survivor[PixelBatch::kCapacity], hit_begin[PixelBatch::kCapacity + 1], hit_end[PixelBatch::kCapacity];
+        int live[PixelBatch::kCapacity];
         uint32_t batch_cells = 0;
         auto opaque_at = [&](int32_t i, int32_t j) { return (rows[j - r.y0] >> (i - r.x0)) & 1; };
         auto set_opaque = [&](int32_t i, int32_t j) {
@@ -267,16 +268,24 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
         // compositing in pair order, which is all that depends on what lies in front. The same
         // arithmetic as shade_segment, so the same pixels.
         auto shade_survivors = [&] {
-          int k = 0;
-          while (k < batch.count) {
+          // The pairs with candidates, listed without a branch on each (which of a batch's pairs
+          // meet a surface is random, and a branch on it mispredicted at every survivor).
+          int live_count = 0;
+          for (int k = 0; k < batch.count; ++k) {
+            live[live_count] = k;
+            live_count += batch.candidates[k] != 0;
+          }
+          int next_live = 0;
+          while (next_live < live_count) {
             // The pairs with candidates (still not opaque), as many as fit: survivor n is pair
             // survivor[n], its crossings hit[hit_begin[n], hit_begin[n + 1]). Later passes go
             // over this list, not over the batch, with no branch on pairs that have nothing.
             int survivors = 0, hit_count = 0;
             roots.count = 0;
-            for (; k < batch.count; ++k) {
+            for (; next_live < live_count; ++next_live) {
+              const int k = live[next_live];
               const uint32_t candidates = uint32_t(batch.candidates[k]);
-              if (!candidates || opaque_at(batch.i[k], batch.j[k])) continue;
+              if (opaque_at(batch.i[k], batch.j[k])) continue;
               const int surfaces = __builtin_popcount(candidates);
               if (hit_count + 3 * surfaces > kSurvivorHits || roots.count + surfaces > RootBatch::kCapacity) break;
               survivor[survivors] = k;
