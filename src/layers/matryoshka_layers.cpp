@@ -206,21 +206,30 @@ uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList&
   CellVisit* v = out.data() + base;
   size_t n = 0;
   auto emit = [&](size_t begin, size_t end, bool forward) {
-    uint32_t c[3];
-    c[orientation] = fixed;
+    // The output and its count in locals: stores through the output could alias the captured
+    // ones, which the compiler then reloaded at every key. The coordinates are picked by the
+    // plane's orientation (kOuterAxis, kInnerAxis) with selects, not written to an array indexed
+    // by axis and read back.
+    CellVisit* const visits = v;
+    size_t count = n;
     uint64_t last_position = ~0ull;
-    for (size_t m = 0; m < end - begin; ++m) {
-      const uint64_t k = keys[forward ? begin + m : end - 1 - m];
+    const ptrdiff_t step = forward ? 1 : -1;
+    const uint64_t* key = keys + (forward ? begin : end - 1);
+    for (size_t m = 0; m < end - begin; ++m, key += step) {
+      const uint64_t k = *key;
       const uint32_t surface = 1u << (k & ((1u << kSurfaceBits) - 1));
       if ((k >> kSurfaceBits) == last_position) {
-        v[n - 1].surfaces |= surface;
+        visits[count - 1].surfaces |= surface;
         continue;
       }
       last_position = k >> kSurfaceBits;
-      c[outer_axis] = outer_of_key(k);
-      c[inner_axis] = inner_of_key(k);
-      v[n++] = {c[0], c[1], c[2], surface};
+      const uint32_t outer = outer_of_key(k), inner = inner_of_key(k);
+      static_assert(kOuterAxis[0] == 2 && kInnerAxis[0] == 1 && kOuterAxis[1] == 2 && kInnerAxis[1] == 0 &&
+                    kOuterAxis[2] == 1 && kInnerAxis[2] == 0, "the selects below follow the planes' axes");
+      visits[count++] = {orientation == 0 ? fixed : inner, orientation == 0 ? inner : orientation == 1 ? fixed : outer,
+                         orientation == 2 ? fixed : outer, surface};
     }
+    n = count;
   };
   auto visit_block = [&](size_t begin, size_t end) {
     if (keep_block) {
