@@ -245,9 +245,10 @@ class CellShader {
     if (*depth == std::numeric_limits<double>::infinity()) *depth = t;
   }
 
-  // The same where |g'|^2 leaves double's normal range (or g is zero: cos^2 = 0), from g and the
-  // spacing each divided by its largest component: one of g's is then 1 and the spacing's lie in
-  // [1e-6, 1] (formats/volume.md bounds the spacing ratio), so nothing can overflow or vanish.
+  // shading_terms()'s cos^2 where |g'|^2 leaves [1e-200, 1e200] (or g is zero: cos^2 = 0), from g
+  // and the inverse spacing each divided by its largest component: one of g's is then 1 and the
+  // spacing's lie in [1e-6, 1] (formats/volume.md bounds the spacing ratio), so nothing can
+  // overflow or vanish.
   double rescaled_cos2(Vec3 g) const {
     const double m = std::max({std::fabs(g.x), std::fabs(g.y), std::fabs(g.z)});
     if (!(m > 0) || !std::isfinite(m)) return 0.0;
@@ -391,7 +392,7 @@ class CellShader {
   // The central differences of a byte block that lies in one brick, 8 corners per instruction:
   // 12 rows of 4 voxels (the block's 16 but its 4 corner rows, which no difference reads) loaded
   // once each, the differences taken as 16-bit integers (exact) and converted two at a time. The
-  // same doubles as the scalar loop, a third of its instructions; a sixth of a frame's shading.
+  // same doubles as the scalar loop.
   void central_u8(const uint8_t* p, uint64_t row, uint64_t slice) {
     // R(j, k): the 4 voxels at y0 + j, z0 + k, as one 32-bit lane.
     auto R = [&](int j, int k) {
