@@ -213,21 +213,23 @@ uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList&
     CellVisit* const visits = v;
     size_t count = n;
     uint64_t last_position = ~0ull;
+    uint32_t surfaces = 0;  // the last visit's, kept in a register
     const ptrdiff_t step = forward ? 1 : -1;
     const uint64_t* key = keys + (forward ? begin : end - 1);
     for (size_t m = 0; m < end - begin; ++m, key += step) {
       const uint64_t k = *key;
-      const uint32_t surface = 1u << (k & ((1u << kSurfaceBits) - 1));
-      if ((k >> kSurfaceBits) == last_position) {
-        visits[count - 1].surfaces |= surface;
-        continue;
-      }
+      // Another surface of the last position rewrites that visit (the same coordinates) with
+      // both surfaces, without a branch: where several surfaces are drawn, which positions have
+      // more than one is random. (Reading the surfaces back from the visit stalled on its store.)
+      const bool same = (k >> kSurfaceBits) == last_position;
+      count -= same;
+      surfaces = (same ? surfaces : 0u) | 1u << (k & ((1u << kSurfaceBits) - 1));
       last_position = k >> kSurfaceBits;
       const uint32_t outer = outer_of_key(k), inner = inner_of_key(k);
       static_assert(kOuterAxis[0] == 2 && kInnerAxis[0] == 1 && kOuterAxis[1] == 2 && kInnerAxis[1] == 0 &&
                     kOuterAxis[2] == 1 && kInnerAxis[2] == 0, "the selects below follow the planes' axes");
       visits[count++] = {orientation == 0 ? fixed : inner, orientation == 0 ? inner : orientation == 1 ? fixed : outer,
-                         orientation == 2 ? fixed : outer, surface};
+                         orientation == 2 ? fixed : outer, surfaces};
     }
     n = count;
   };
