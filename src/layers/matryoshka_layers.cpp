@@ -214,10 +214,8 @@ uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList&
     size_t count = n;
     uint64_t last_position = ~0ull;
     uint32_t surfaces = 0;  // the last visit's, kept in a register
-    const ptrdiff_t step = forward ? 1 : -1;
-    const uint64_t* key = keys + (forward ? begin : end - 1);
-    for (size_t m = 0; m < end - begin; ++m, key += step) {
-      const uint64_t k = *key;
+    for (size_t m = 0; m < end - begin; ++m) {
+      const uint64_t k = keys[forward ? begin + m : end - 1 - m];
       // Another surface of the last position rewrites that visit (the same coordinates) with
       // both surfaces, without a branch: where several surfaces are drawn, which positions have
       // more than one is random. (Reading the surfaces back from the visit stalled on its store.)
