@@ -455,6 +455,18 @@ TEST(Render, DepthIsTheRayParameterOfTheFirstHit) {
   EXPECT_GT(checked, 300);
 }
 
+// The central difference along axis a at voxel c, as a plain loop over Volume::voxel computes it:
+// one-sided at the volume's faces, zero across an axis one voxel thick. In long double, which
+// holds the difference of any two doubles the volumes here store exactly.
+long double central_difference(const Volume& volume, const uint64_t c[3], int a) {
+  const Dims& dims = volume.dims();
+  uint64_t lo[3] = {c[0], c[1], c[2]}, hi[3] = {c[0], c[1], c[2]};
+  lo[a] = c[a] > 0 ? c[a] - 1 : 0;
+  hi[a] = c[a] + 1 < dims[a] ? c[a] + 1 : c[a];
+  if (hi[a] == lo[a]) return 0;
+  return ((long double)volume.voxel(hi[0], hi[1], hi[2]) - volume.voxel(lo[0], lo[1], lo[2])) / (long double)(hi[a] - lo[a]);
+}
+
 // The shading gradients: at every corner of every cell, the central difference of the voxels
 // around it (one-sided at the volume's faces, zero across an axis one voxel thick), as a plain
 // loop over Volume::voxel computes it. Small bricks and odd sizes put most 4x4x4 blocks across
@@ -504,13 +516,7 @@ TEST(Render, ShadingGradientsAreCentralDifferencesAcrossBricksAndFaces) {
               for (int k = 0; k < 8; ++k) {
                 const uint64_t c[3] = {x + (k & 1), y + ((k >> 1) & 1), z + (k >> 2)};
                 double expected[3];
-                for (int a = 0; a < 3; ++a) {
-                  uint64_t lo[3] = {c[0], c[1], c[2]}, hi[3] = {c[0], c[1], c[2]};
-                  lo[a] = c[a] > 0 ? c[a] - 1 : 0;
-                  hi[a] = c[a] + 1 < dims[a] ? c[a] + 1 : c[a];
-                  const double span = double(hi[a] - lo[a]);
-                  expected[a] = span > 0 ? (volume.voxel(hi[0], hi[1], hi[2]) - volume.voxel(lo[0], lo[1], lo[2])) / span : 0;
-                }
+                for (int a = 0; a < 3; ++a) expected[a] = double(central_difference(volume, c, a));
                 ASSERT_EQ(g[k].x, expected[0]) << x << " " << y << " " << z << " corner " << k;
                 ASSERT_EQ(g[k].y, expected[1]) << x << " " << y << " " << z << " corner " << k;
                 ASSERT_EQ(g[k].z, expected[2]) << x << " " << y << " " << z << " corner " << k;
@@ -567,13 +573,7 @@ TEST(Render, ShadingTermsArePhongOfTheUnitWorldNormal) {
                   const uint64_t c[3] = {x + (k & 1), y + ((k >> 1) & 1), z + (k >> 2)};
                   long double weight = 1;
                   for (int a = 0; a < 3; ++a) weight *= ((k >> a) & 1) ? local[a] : 1.0L - local[a];
-                  for (int a = 0; a < 3; ++a) {
-                    uint64_t lo[3] = {c[0], c[1], c[2]}, hi[3] = {c[0], c[1], c[2]};
-                    lo[a] = c[a] > 0 ? c[a] - 1 : 0;
-                    hi[a] = c[a] + 1 < dims[a] ? c[a] + 1 : c[a];
-                    const long double difference = (long double)volume.voxel(hi[0], hi[1], hi[2]) - volume.voxel(lo[0], lo[1], lo[2]);
-                    g[a] += weight * difference / (long double)(hi[a] - lo[a]);
-                  }
+                  for (int a = 0; a < 3; ++a) g[a] += weight * central_difference(volume, c, a);
                 }
                 long double norm = 0, along = 0;
                 for (int a = 0; a < 3; ++a) {

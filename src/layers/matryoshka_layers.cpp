@@ -205,6 +205,8 @@ uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList&
   out.resize(base + list.size());
   CellVisit* v = out.data() + base;
   size_t n = 0;
+  static_assert(kOuterAxis[0] == 2 && kInnerAxis[0] == 1 && kOuterAxis[1] == 2 && kInnerAxis[1] == 0 &&
+                kOuterAxis[2] == 1 && kInnerAxis[2] == 0, "emit's selects follow the planes' axes");
   auto emit = [&](size_t begin, size_t end, bool forward) {
     // The output and its count in locals: stores through the output could alias the captured
     // ones, which the compiler then reloaded at every key. The coordinates are picked by the
@@ -224,8 +226,6 @@ uint64_t MatryoshkaLayers::visit_plane(uint64_t l, int plane, Vec3 d, VisitList&
       surfaces = (same ? surfaces : 0u) | 1u << (k & ((1u << kSurfaceBits) - 1));
       last_position = k >> kSurfaceBits;
       const uint32_t outer = outer_of_key(k), inner = inner_of_key(k);
-      static_assert(kOuterAxis[0] == 2 && kInnerAxis[0] == 1 && kOuterAxis[1] == 2 && kInnerAxis[1] == 0 &&
-                    kOuterAxis[2] == 1 && kInnerAxis[2] == 0, "the selects below follow the planes' axes");
       visits[count++] = {orientation == 0 ? fixed : inner, orientation == 0 ? inner : orientation == 1 ? fixed : outer,
                          orientation == 2 ? fixed : outer, surfaces};
     }

@@ -92,7 +92,6 @@ class CellShader {
     const auto& s = volume.header().spacing;
     inverse_spacing_ = {1 / s[0], 1 / s[1], 1 / s[2]};
     light_ = -camera.world_dir;
-    inverse_spacing_shape_ = inverse_spacing_ * (1 / std::max({inverse_spacing_.x, inverse_spacing_.y, inverse_spacing_.z}));
     // The march step is given in cell widths; convert to ray-parameter units.
     march_step_ = scene.march_step / std::max(1e-300, length(camera.dir));
     const double n = scene.shading.shininess;
@@ -252,7 +251,9 @@ class CellShader {
   double rescaled_cos2(Vec3 g) const {
     const double m = std::max({std::fabs(g.x), std::fabs(g.y), std::fabs(g.z)});
     if (!(m > 0) || !std::isfinite(m)) return 0.0;
-    const Vec3 unit = multiply({g.x / m, g.y / m, g.z / m}, inverse_spacing_shape_);  // / m: 1 / m may overflow
+    const Vec3& s = inverse_spacing_;
+    const Vec3 shape = s * (1 / std::max({s.x, s.y, s.z}));
+    const Vec3 unit = multiply({g.x / m, g.y / m, g.z / m}, shape);  // / m: 1 / m may overflow
     const double d = dot(unit, light_);
     return std::min(1.0, d * d / dot(unit, unit));
   }
@@ -457,7 +458,7 @@ class CellShader {
   const Camera& camera_;
   const Scene& scene_;
   Dims dims_, cells_;
-  Vec3 inverse_dir_, inverse_spacing_, inverse_spacing_shape_, light_;
+  Vec3 inverse_dir_, inverse_spacing_, light_;
   uint32_t cell_[3] = {0, 0, 0};
   Trilinear trilinear_{};
   double march_step_ = 0.25;
