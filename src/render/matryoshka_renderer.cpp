@@ -140,8 +140,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // counts its cells per tile; then each part writes its cells into one array where a tile's
     // cells lie together, the parts in part order, which is the chunk's order. One array reserved
     // at full size, rather than a growing list per tile, costs no reallocation or page faults.
+    //
+    // Parts of 4096 cells or more, many more than threads: the traversal's thread joins a chunk's
+    // binning (as it joins the tile drawing) when it has traversed the next chunk, and a part per
+    // thread was already taken by then, which left the binning (a third of a drawing's time
+    // where cells are smaller than pixels) to one thread. (1024^3 sphere at level 1, 512^2: 0.97x.)
+    const uint32_t parts = uint32_t(std::clamp<uint64_t>(chunk.size() / 4096, 1, 64));
     const uint64_t tile_count = uint64_t(tiles_x) * tiles_y;
-    const uint32_t parts = uint32_t(std::clamp<uint64_t>(chunk.size() / 4096, 1, uint64_t(std::max(1, tbb::this_task_arena::max_concurrency()))));
     auto& binned = workspace.binned;
     std::vector<uint64_t>& tile_start = workspace.tile_start;
     std::vector<uint64_t>& cursor = workspace.part_cursor;  // counts first, then write positions
@@ -156,7 +161,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     auto part_range = [&](uint32_t part) {
       return std::pair<size_t, size_t>{chunk.size() * part / parts, chunk.size() * (part + 1) / parts};
     };
-    tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
+    auto for_each_part = [&](auto&& f) {
+      tbb::parallel_for(tbb::blocked_range<uint32_t>(0, parts, 1), [&](const tbb::blocked_range<uint32_t>& range) {
+        for (uint32_t part = range.begin(); part < range.end(); ++part) f(part);
+      }, tbb::simple_partitioner());  // one part a task, so that a thread arriving late finds some
+    };
+    for_each_part([&](uint32_t part) {
       uint64_t* counts = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);
       const uint64_t no_pixel = project_cells(projection, chunk.data() + begin, end - begin, bounds.data() + begin);
@@ -193,7 +203,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
       reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries + parts, binning_room + binning_room / 4));
     }
     binned.resize(total_entries + parts);  // not zeroed, as `bounds`
-    tbb::parallel_for(uint32_t(0), parts, [&](uint32_t part) {
+    for_each_part([&](uint32_t part) {
       uint64_t* next = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);
       for (size_t v = begin; v < end; ++v) {
