@@ -599,11 +599,13 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     return false;
   };
   // The traversal appends to `order` itself (never touched while a plane is being appended); a
-  // full chunk is handed on between layers, and everything is drawn before the far planes.
+  // full chunk is handed on between layers, and everything is drawn before the far planes when
+  // their blocks are tested this frame. (When the far tests rest, that drawing would only stop
+  // the traversal from running beside it: aneurism, where they rest 7 frames in 8, 0.97-0.98x.)
   const uint64_t block_entries_skipped = layers.traverse(
       camera.dir, order,
       [&](bool far_next) {
-        if (far_next && scene.layer_culling) {
+        if (far_next && scene.layer_culling && block_tests[1]) {
           draw_pending();
           // Nothing is left to draw beside the far planes' traversal: start again with a small
           // chunk, or the other threads wait for a whole doubled one. (Not after a layer test's
