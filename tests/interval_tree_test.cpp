@@ -301,8 +301,14 @@ TEST(IntervalTree, ABuildStoppedWhileWritingRethrowsAndLeavesNothing) {
     o.show_progress = false;
     bool stopped = false;
     try {
+      // The meter reports at most every 100 ms (and its last report, from its destructor, cannot
+      // throw), so a build faster than that was never stopped at 40: the test failed when its
+      // suite ran in one warm process. Waiting past the throttle at each report below stop_at
+      // makes the next advance report, so the stop comes at the first report from stop_at on.
       Progress::ObserverScope scope([&](const std::string& label, uint64_t done, uint64_t) {
-        if (label == "preprocess: writing" && done >= stop_at) throw Stop{done};
+        if (label != "preprocess: writing") return;
+        if (done >= stop_at) throw Stop{done};
+        std::this_thread::sleep_for(std::chrono::milliseconds(105));
       });
       build_tree(volume, dir.path("t.tree"), o);
     } catch (const Stop& s) {
