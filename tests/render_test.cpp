@@ -404,6 +404,38 @@ TEST(Render, BlockTestsRestWhereFewPassAndChangeNoPixel) {
   EXPECT_LT(tested[8], first.stats.blocks_tested);
 }
 
+// Where the far planes' block tests fail too (open surfaces, as aneurism's vessels), they rest
+// as the near planes' do, and a resting frame does not stop to draw what is pending before the far
+// planes: the far planes stream on into chunks drawn beside the traversal. Those frames are the
+// same bytes as the first, which tested every block and drew everything before the far planes,
+// and as a session without any culling; with small chunks, many of them cross into the far planes.
+TEST(Render, RestingFarBlockTestsLetTheFarPlanesStreamOnAndChangeNoPixel) {
+  ScratchDirectory dir;
+  const std::string volume = make_volume(dir, "n", Field::noise, {96, 96, 96});
+  Scene scene;
+  scene.volume_path = volume;
+  scene.surfaces = {parse_surface("100:1,0.5,0.3,0.5"), parse_surface("150")};
+  Scene without = scene;
+  without.layer_culling = false;
+  RenderSession session(scene), full(without);
+  session.workspace().chunk_visits = 333;
+  session.workspace().prefetch_next_frame = false;
+  CameraSpec camera;
+  camera.width = camera.height = 160;
+  const FrameResult reference = full.render(camera);
+  const FrameResult first = session.render(camera);
+  ASSERT_GT(first.stats.blocks_tested, 0u);
+  EXPECT_EQ(first.image.rgba, reference.image.rgba);
+  EXPECT_EQ(first.image.depth, reference.image.depth);
+  for (int k = 1; k <= 7; ++k) {
+    session.workspace().prefetch_next_frame = false;
+    const FrameResult f = session.render(camera);
+    EXPECT_EQ(f.stats.blocks_tested, 0u) << k << ": the near and the far planes' tests rest";
+    EXPECT_EQ(f.image.rgba, reference.image.rgba) << k;
+    EXPECT_EQ(f.image.depth, reference.image.depth) << k;
+  }
+}
+
 TEST(Render, ChangingTheIsovalueOfAnOpenSessionEqualsAFreshSession) {
   ScratchDirectory dir;
   const std::string v = make_volume(dir, "noise", Field::noise, {40, 40, 40});
