@@ -428,6 +428,8 @@ TEST(Render, RestingFarBlockTestsLetTheFarPlanesStreamOnAndChangeNoPixel) {
   EXPECT_EQ(first.image.rgba, reference.image.rgba);
   EXPECT_EQ(first.image.depth, reference.image.depth);
   for (int k = 1; k <= 7; ++k) {
+    // (A frame that took major page faults would turn prefetching on for the next, which draws
+    // its chunks on this thread: not the path under test.)
     session.workspace().prefetch_next_frame = false;
     const FrameResult f = session.render(camera);
     EXPECT_EQ(f.stats.blocks_tested, 0u) << k << ": the near and the far planes' tests rest";

@@ -161,10 +161,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     auto part_range = [&](uint32_t part) {
       return std::pair<size_t, size_t>{chunk.size() * part / parts, chunk.size() * (part + 1) / parts};
     };
-    auto for_each_part = [&](auto&& f) {
-      tbb::parallel_for(tbb::blocked_range<uint32_t>(0, parts, 1), [&](const tbb::blocked_range<uint32_t>& range) {
-        for (uint32_t part = range.begin(); part < range.end(); ++part) f(part);
-      }, tbb::simple_partitioner());  // one part a task, so that a thread arriving late finds some
+    auto for_each_part = [&](auto&& f) {  // one part a task, so that a thread arriving late finds some
+      tbb::parallel_for(uint32_t(0), parts, f, tbb::simple_partitioner());
     };
     for_each_part([&](uint32_t part) {
       uint64_t* counts = cursor.data() + uint64_t(part) * stride;
