@@ -65,6 +65,8 @@ void register_bench_commands(CLI::App& app, CommandSet& commands) {
     sub->add_option("--peer", o->peer, "The mesh peer's compare.sh or its directory (default ../shared/peers/embree)");
     sub->add_flag("!--no-peer", o->use_peer, "Skip the mesh peer (flying edges + Embree)");
     sub->add_option("--peer-views", o->peer_views, "Views of the peer comparison (elevation 25, azimuths 30 + 360k/N)")->check(CLI::Range(1u, 360u));
+    sub->add_option("--peer-rounds", o->peer_rounds, "Rounds of ours and the peer back to back (the median ratio is reported)")
+        ->capture_default_str()->check(CLI::Range(1, 50));
     sub->add_option("--scratch", o->scratch_directory, "Directory for trees, imports and the peer's raw copy")->capture_default_str();
     sub->add_option("--json", *json, "Write the JSON report here");
     commands.add(sub, [o, json, multi] {

@@ -106,31 +106,71 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     }
   }
   const std::vector<CameraSpec> peer_views = mesh_peer_views(o.peer_views, o.size);
-  Table tp({"isovalue", "matryoshka ms/frame", "peer ms/frame", "ratio", "isovalue change ms", "peer extract+BVH+frame ms",
-            "peer triangles"});
+  Table tp({"isovalue", "matryoshka ms/frame", "peer ms/frame", "ratio (median)", "ratio per round", "isovalue change ms",
+             "peer extract+BVH+frame ms", "peer triangles"});
   nlohmann::json peer_rows = nlohmann::json::array();
-  auto compare_with_peer = [&](double q, double change_seconds, nlohmann::json& row) {
-    if (peer_script.empty()) return;
-    // Ours just before and just after the peer, so drift in the machine's speed shows and averages out.
-    const Timing before = time_frames(session, peer_views, o.repeats);
-    const MeshPeerResult peer = run_mesh_peer(peer_script, peer_raw, session.volume(), q, o.size, o.peer_views);
-    if (!peer.available) {
-      peer_note = peer.note;
-      peer_script.clear();
-      return;
+  // Rounds of ours and the peer alternately (ours, peer, ours, ..., ours), each round's ratio
+  // taken against ours just before and just after its peer run: this VM's speed drifts and has
+  // phases where both vCPUs run at one's speed, so one pair of runs can be 15% off either way;
+  // the median of the rounds' ratios is what the report gives.
+  struct PeerRounds {
+    bool available = false;
+    MeshPeerResult last;                       // the last run's full report
+    std::vector<double> ours, peer, ratio;     // per round
+    std::vector<double> change;                // per round: the peer's extract + BVH + first frame
+    double ours_first = 0, ours_last = 0;      // ours before the first peer run and after the last
+  };
+  auto peer_rounds = [&](RenderSession& ours_session, double q) -> PeerRounds {
+    PeerRounds pr;
+    if (peer_script.empty()) return pr;
+    double before = time_frames(ours_session, peer_views, o.repeats).seconds_per_frame;
+    pr.ours_first = before;
+    for (int round = 0; round < o.peer_rounds; ++round) {
+      MeshPeerResult peer = run_mesh_peer(peer_script, peer_raw, ours_session.volume(), q, o.size, o.peer_views);
+      if (!peer.available) {
+        peer_note = peer.note;
+        peer_script.clear();
+        return PeerRounds{};
+      }
+      const double after = time_frames(ours_session, peer_views, o.repeats).seconds_per_frame;
+      const double ours = 0.5 * (before + after);
+      pr.ours.push_back(ours);
+      pr.peer.push_back(peer.seconds_per_frame);
+      pr.ratio.push_back(ours / peer.seconds_per_frame);
+      pr.change.push_back(peer.extract_seconds + peer.bvh_seconds + peer.first_frame_seconds);
+      pr.last = std::move(peer);
+      before = after;
     }
-    const Timing after = time_frames(session, peer_views, o.repeats);
-    const double ours = 0.5 * (before.seconds_per_frame + after.seconds_per_frame);
-    const double peer_change = peer.extract_seconds + peer.bvh_seconds + peer.first_frame_seconds;
-    nlohmann::json p = {{"isovalue", q}, {"seconds_per_frame", ours}, {"seconds_per_frame_before", before.seconds_per_frame},
-                        {"seconds_per_frame_after", after.seconds_per_frame}, {"peer_seconds_per_frame", peer.seconds_per_frame},
-                        {"ratio_to_peer", ours / peer.seconds_per_frame}, {"isovalue_change_seconds", change_seconds},
+    pr.ours_last = before;
+    pr.available = true;
+    return pr;
+  };
+  auto rounds_json = [](const PeerRounds& pr) {
+    nlohmann::json rounds = nlohmann::json::array();
+    for (size_t r = 0; r < pr.ratio.size(); ++r)
+      rounds.push_back({{"seconds_per_frame", pr.ours[r]}, {"peer_seconds_per_frame", pr.peer[r]}, {"ratio", pr.ratio[r]}});
+    return rounds;
+  };
+  auto ratios_text = [](const PeerRounds& pr) {
+    std::string text;
+    for (double r : pr.ratio) text += (text.empty() ? "" : " ") + format_number(r, 2);
+    return text;
+  };
+  auto compare_with_peer = [&](double q, double change_seconds, nlohmann::json& row) {
+    const PeerRounds pr = peer_rounds(session, q);
+    if (!pr.available) return;
+    const MeshPeerResult& peer = pr.last;
+    const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = median_of(pr.ratio);
+    const double peer_change = median_of(pr.change);
+    nlohmann::json p = {{"isovalue", q}, {"seconds_per_frame", ours}, {"seconds_per_frame_before", pr.ours_first},
+                        {"seconds_per_frame_after", pr.ours_last}, {"peer_seconds_per_frame", peer_seconds},
+                        {"ratio_to_peer", ratio}, {"isovalue_change_seconds", change_seconds},
                         {"peer_isovalue_change_seconds", peer_change}, {"peer_triangles", peer.triangles},
-                        {"peer_bvh_bytes", peer.bvh_bytes}, {"peer", peer.report}};
+                        {"peer_bvh_bytes", peer.bvh_bytes}, {"peer", peer.report}, {"rounds", rounds_json(pr)}};
     row["mesh_peer"] = p;
     peer_rows.push_back(p);
-    tp.add({format_number(q, 2), format_number(1000 * ours, 2), format_number(1000 * peer.seconds_per_frame, 2),
-            format_number(ours / peer.seconds_per_frame, 2) + "x", format_number(1000 * change_seconds, 1),
+    tp.add({format_number(q, 2), format_number(1000 * ours, 2), format_number(1000 * peer_seconds, 2),
+            format_number(ratio, 2) + "x", ratios_text(pr), format_number(1000 * change_seconds, 1),
             format_number(1000 * peer_change, 1), std::to_string(peer.triangles)});
   };
   // The first frame after a query is timed against the same view's steady frames.
@@ -174,11 +214,12 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
   std::printf("(first frame: after each query, into buffers kept, as in the viewer; the session's first frame, "
               "into fresh buffers: %.1f ms)\n", 1000 * report["session_first_frame_seconds"].get<double>());
   if (!peer_rows.empty()) {
-    std::printf("\nAgainst the mesh peer (flying edges + Embree), %ux%u, its %u views (elevation 25), back to back\n%s",
-                o.size, o.size, o.peer_views, tp.str().c_str());
+    std::printf("\nAgainst the mesh peer (flying edges + Embree), %ux%u, its %u views (elevation 25), %d round%s of ours and "
+                "the peer back to back\n%s",
+                o.size, o.size, o.peer_views, o.peer_rounds, o.peer_rounds == 1 ? "" : "s", tp.str().c_str());
   }
   if (!peer_note.empty()) std::printf("\nmesh peer: %s\n", peer_note.c_str());
-  report["mesh_peer"] = {{"rows", peer_rows}, {"note", peer_note}, {"views", o.peer_views}};
+  report["mesh_peer"] = {{"rows", peer_rows}, {"note", peer_note}, {"views", o.peer_views}, {"rounds", o.peer_rounds}};
   if (!o.multi.empty()) {
     RenderSession session(scene_for(o.multi, RendererKind::matryoshka));
     const Timing m = time_frames(session, views, o.repeats);
@@ -199,16 +240,18 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
     }
     if (!peer_script.empty() && !peer_rows.empty()) {
-      // The yardstick: the translucent scene against the peer's opaque frame of the first surface.
-      const Timing on_peer_views = time_frames(session, peer_views, o.repeats);
-      double peer_seconds = 0;
-      for (const auto& p : peer_rows)
-        if (p["isovalue"].get<double>() == o.multi[0].isovalue) peer_seconds = p["peer_seconds_per_frame"].get<double>();
-      if (peer_seconds > 0) {
-        t3["peer_views_seconds_per_frame"] = on_peer_views.seconds_per_frame;
-        t3["ratio_to_peer_opaque_first_surface"] = on_peer_views.seconds_per_frame / peer_seconds;
-        std::printf("\nTable 3 scene on the peer's views: %.2f ms/frame, %.2fx the peer's opaque frame of isovalue %g\n",
-                    1000 * on_peer_views.seconds_per_frame, on_peer_views.seconds_per_frame / peer_seconds, o.multi[0].isovalue);
+      // The yardstick: the translucent scene against the peer's opaque frame of the first
+      // surface, in rounds of their own (back to back, as above).
+      const PeerRounds pr = peer_rounds(session, o.multi[0].isovalue);
+      if (pr.available) {
+        const double ours = median_of(pr.ours), ratio = median_of(pr.ratio);
+        t3["peer_views_seconds_per_frame"] = ours;
+        t3["peer_seconds_per_frame"] = median_of(pr.peer);
+        t3["ratio_to_peer_opaque_first_surface"] = ratio;
+        t3["peer_rounds"] = rounds_json(pr);
+        std::printf("\nTable 3 scene on the peer's views: %.2f ms/frame, %.2fx the peer's opaque frame of isovalue %g "
+                    "(%.2f ms; median of %zu rounds: %s)\n",
+                    1000 * ours, ratio, o.multi[0].isovalue, 1000 * median_of(pr.peer), pr.ratio.size(), ratios_text(pr).c_str());
       }
     }
     report["table3"] = t3;

@@ -25,6 +25,7 @@ struct RenderBenchOptions {
   std::string peer;
   bool use_peer = true;
   uint32_t peer_views = 8;
+  int peer_rounds = 3;                 // alternating runs of ours and the peer; the median ratio is kept
   std::string scratch_directory = "/tmp/matryoshka-bench";
 };
 
