@@ -46,7 +46,9 @@ TEST(HugePages, ReservedRoomTakesNoPageFaultsWhenFirstWritten) {
                   (unsigned long long)plain_faults);
       continue;
     }
-    EXPECT_LE(faults, 4u) << pages << " pages; the plain reservation took " << plain_faults;
+    // None in a plain build; under AddressSanitizer the writes' first reads of shadow pages
+    // fault in both (one shadow page per 8 of the buffer's), so the bound is relative.
+    EXPECT_LE(faults, plain_faults / 4) << pages << " pages; the plain reservation took " << plain_faults;
   }
 }
 
