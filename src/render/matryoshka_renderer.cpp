@@ -96,16 +96,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   order.clear();
   ready.clear();
   // At their full size at once: growing by doubling would touch (and fault in) twice the memory.
-  // A chunk plus one traversal batch, and never more than the layers' entries can fill (the
-  // room is mapped when reserved, so a chunk limit far above the frame's visits would cost
-  // memory that is never used).
-  const size_t chunk_room =
-      size_t(std::min<uint64_t>(std::max<size_t>(1, workspace.chunk_visits), layers.entries_from(0)) + 16384);
+  const size_t chunk_room = std::max<size_t>(1, workspace.chunk_visits) + 16384;  // a chunk plus one traversal batch
   reserve_in_huge_pages(order, chunk_room);
   reserve_in_huge_pages(ready, chunk_room);
   // The binning buffers at the size of the largest chunk this frame can have (no regrowth as the
   // chunks grow), a cell mostly in one tile.
-  const uint64_t binning_room = chunk_room;
+  const uint64_t binning_room = std::min<uint64_t>(chunk_room, layers.entries_from(0) + 16384);
   // Prefetching (madvise WILLNEED on the bricks of the next chunk while this one is drawn) pays
   // when the volume is not in memory; it costs a system call per brick when it is. The query that
   // filled the layers has just read those bricks, so it starts off and runs only after a frame
