@@ -114,11 +114,17 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
   // phases where both vCPUs run at one's speed, so one pair of runs can be 15% off either way;
   // the median of the rounds' ratios is what the report gives.
   struct PeerRounds {
-    bool available = false;
     MeshPeerResult last;                       // the last run's full report
-    std::vector<double> ours, peer, ratio;     // per round
+    std::vector<double> ours, peer;            // per round (none: the peer did not run)
     std::vector<double> change;                // per round: the peer's extract + BVH + first frame
     double ours_first = 0, ours_last = 0;      // ours before the first peer run and after the last
+    bool available() const { return !ours.empty(); }
+    double ratio(size_t r) const { return ours[r] / peer[r]; }
+    double median_ratio() const {
+      std::vector<double> ratios;
+      for (size_t r = 0; r < ours.size(); ++r) ratios.push_back(ratio(r));
+      return median_of(ratios);
+    }
   };
   auto peer_rounds = [&](RenderSession& ours_session, double q) -> PeerRounds {
     PeerRounds pr;
@@ -136,31 +142,29 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       const double ours = 0.5 * (before + after);
       pr.ours.push_back(ours);
       pr.peer.push_back(peer.seconds_per_frame);
-      pr.ratio.push_back(ours / peer.seconds_per_frame);
       pr.change.push_back(peer.extract_seconds + peer.bvh_seconds + peer.first_frame_seconds);
       pr.last = std::move(peer);
       before = after;
     }
     pr.ours_last = before;
-    pr.available = true;
     return pr;
   };
   auto rounds_json = [](const PeerRounds& pr) {
     nlohmann::json rounds = nlohmann::json::array();
-    for (size_t r = 0; r < pr.ratio.size(); ++r)
-      rounds.push_back({{"seconds_per_frame", pr.ours[r]}, {"peer_seconds_per_frame", pr.peer[r]}, {"ratio", pr.ratio[r]}});
+    for (size_t r = 0; r < pr.ours.size(); ++r)
+      rounds.push_back({{"seconds_per_frame", pr.ours[r]}, {"peer_seconds_per_frame", pr.peer[r]}, {"ratio", pr.ratio(r)}});
     return rounds;
   };
   auto ratios_text = [](const PeerRounds& pr) {
     std::string text;
-    for (double r : pr.ratio) text += (text.empty() ? "" : " ") + format_number(r, 2);
+    for (size_t r = 0; r < pr.ours.size(); ++r) text += (text.empty() ? "" : " ") + format_number(pr.ratio(r), 2);
     return text;
   };
   auto compare_with_peer = [&](double q, double change_seconds, nlohmann::json& row) {
     const PeerRounds pr = peer_rounds(session, q);
-    if (!pr.available) return;
+    if (!pr.available()) return;
     const MeshPeerResult& peer = pr.last;
-    const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = median_of(pr.ratio);
+    const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = pr.median_ratio();
     const double peer_change = median_of(pr.change);
     nlohmann::json p = {{"isovalue", q}, {"seconds_per_frame", ours}, {"seconds_per_frame_before", pr.ours_first},
                         {"seconds_per_frame_after", pr.ours_last}, {"peer_seconds_per_frame", peer_seconds},
@@ -239,19 +243,19 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       baseline = format_number(1000 * r.seconds_per_frame, 2);
       ratio = format_number(r.seconds_per_frame / m.seconds_per_frame, 2) + "x";
     }
-    if (!peer_script.empty() && !peer_rows.empty()) {
+    if (!peer_script.empty()) {
       // The yardstick: the translucent scene against the peer's opaque frame of the first
       // surface, in rounds of their own (back to back, as above).
       const PeerRounds pr = peer_rounds(session, o.multi[0].isovalue);
-      if (pr.available) {
-        const double ours = median_of(pr.ours), ratio = median_of(pr.ratio);
+      if (pr.available()) {
+        const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = pr.median_ratio();
         t3["peer_views_seconds_per_frame"] = ours;
-        t3["peer_seconds_per_frame"] = median_of(pr.peer);
+        t3["peer_seconds_per_frame"] = peer_seconds;
         t3["ratio_to_peer_opaque_first_surface"] = ratio;
         t3["peer_rounds"] = rounds_json(pr);
         std::printf("\nTable 3 scene on the peer's views: %.2f ms/frame, %.2fx the peer's opaque frame of isovalue %g "
                     "(%.2f ms; median of %zu rounds: %s)\n",
-                    1000 * ours, ratio, o.multi[0].isovalue, 1000 * median_of(pr.peer), pr.ratio.size(), ratios_text(pr).c_str());
+                    1000 * ours, ratio, o.multi[0].isovalue, 1000 * peer_seconds, pr.ours.size(), ratios_text(pr).c_str());
       }
     }
     report["table3"] = t3;
