@@ -110,9 +110,9 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
              "peer extract+BVH+frame ms", "peer triangles"});
   nlohmann::json peer_rows = nlohmann::json::array();
   // Rounds of ours and the peer alternately (ours, peer, ours, ..., ours), each round's ratio
-  // taken against ours just before and just after its peer run: this VM's speed drifts and has
-  // phases where both vCPUs run at one's speed, so one pair of runs can be 15% off either way;
-  // the median of the rounds' ratios is what the report gives.
+  // taken against ours just before and just after its peer run: this VM's speed drifts, ours
+  // more than the peer's (by up to 15% between runs minutes apart), so one pair of runs can be
+  // that far off; the median of the rounds' ratios is what the report gives.
   struct PeerRounds {
     MeshPeerResult last;                       // the last run's full report
     std::vector<double> ours, peer;            // per round (none: the peer did not run)
@@ -120,6 +120,8 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     double ours_first = 0, ours_last = 0;      // ours before the first peer run and after the last
     bool available() const { return !ours.empty(); }
     double ratio(size_t r) const { return ours[r] / peer[r]; }
+    double ours_median() const { return median_of(ours); }
+    double peer_median() const { return median_of(peer); }
     double median_ratio() const {
       std::vector<double> ratios;
       for (size_t r = 0; r < ours.size(); ++r) ratios.push_back(ratio(r));
@@ -164,7 +166,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
     const PeerRounds pr = peer_rounds(session, q);
     if (!pr.available()) return;
     const MeshPeerResult& peer = pr.last;
-    const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = pr.median_ratio();
+    const double ours = pr.ours_median(), peer_seconds = pr.peer_median(), ratio = pr.median_ratio();
     const double peer_change = median_of(pr.change);
     nlohmann::json p = {{"isovalue", q}, {"seconds_per_frame", ours}, {"seconds_per_frame_before", pr.ours_first},
                         {"seconds_per_frame_after", pr.ours_last}, {"peer_seconds_per_frame", peer_seconds},
@@ -248,7 +250,7 @@ nlohmann::json run_render_bench(const RenderBenchOptions& o) {
       // surface, in rounds of their own (back to back, as above).
       const PeerRounds pr = peer_rounds(session, o.multi[0].isovalue);
       if (pr.available()) {
-        const double ours = median_of(pr.ours), peer_seconds = median_of(pr.peer), ratio = pr.median_ratio();
+        const double ours = pr.ours_median(), peer_seconds = pr.peer_median(), ratio = pr.median_ratio();
         t3["peer_views_seconds_per_frame"] = ours;
         t3["peer_seconds_per_frame"] = peer_seconds;
         t3["ratio_to_peer_opaque_first_surface"] = ratio;
