@@ -22,6 +22,9 @@ namespace matryoshka {
 Image::Image(uint32_t w, uint32_t h) : width(w), height(h) {
   reserve_in_huge_pages(rgba, uint64_t(w) * h * 4);
   reserve_in_huge_pages(depth, uint64_t(w) * h);
+  MappedRoom rgba_room, depth_room;  // every page is written just below
+  fault_in_ahead(rgba, uint64_t(w) * h * 4, rgba_room);
+  fault_in_ahead(depth, uint64_t(w) * h, depth_room);
   rgba.assign(uint64_t(w) * h * 4, 0.0f);
   depth.assign(uint64_t(w) * h, std::numeric_limits<double>::infinity());
 }

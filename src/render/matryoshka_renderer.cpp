@@ -30,6 +30,8 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
+// What a chunk's traversal list may hold past its limit: the traversal appends a plane at a time.
+constexpr size_t kPlaneRoom = 16384;
 constexpr uint32_t kEarlyDrawRest = 7;  // frames without early drawing after one where it saved nothing
 constexpr uint64_t kBlockTestPassRate = 8;  // block tests rest where fewer than 1 in this many pass
 constexpr uint32_t kBlockTestRest = 7;      // frames they then rest
@@ -96,12 +98,12 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   order.clear();
   ready.clear();
   // At their full size at once: growing by doubling would touch (and fault in) twice the memory.
-  const size_t chunk_room = std::max<size_t>(1, workspace.chunk_visits) + 16384;  // a chunk plus one traversal batch
+  const size_t chunk_room = std::max<size_t>(1, workspace.chunk_visits) + kPlaneRoom;
   reserve_in_huge_pages(order, chunk_room);
   reserve_in_huge_pages(ready, chunk_room);
   // The binning buffers at the size of the largest chunk this frame can have (no regrowth as the
   // chunks grow), a cell mostly in one tile.
-  const uint64_t binning_room = std::min<uint64_t>(chunk_room, layers.entries_from(0) + 16384);
+  const uint64_t binning_room = std::min<uint64_t>(chunk_room, layers.entries_from(0) + kPlaneRoom);
   // Prefetching (madvise WILLNEED on the bricks of the next chunk while this one is drawn) pays
   // when the volume is not in memory; it costs a system call per brick when it is. The query that
   // filled the layers has just read those bricks, so it starts off and runs only after a frame
@@ -153,6 +155,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     auto& bounds = workspace.bounds;  // resized without zeroing: every slot a chunk reads it writes first
     reserve_in_huge_pages(bounds, binning_room);
     bounds.resize(chunk.size());
+    // Each buffer's pages mapped before they are written (a fault each otherwise), as far as this
+    // chunk writes: a frame that fills more of them than any before, such as the first after an
+    // isovalue with more active cells, took one per 4 KiB (aneurism q=56 after q=120: 300, its
+    // first frame 1.2 ms slower).
+    fault_in_ahead(bounds, chunk.size(), workspace.bounds_room);
     // Per part, a count (then write position) per tile and one more slot, where cells that cover
     // no pixel centre go: binning has no branch on it, which would mispredict where cells are
     // smaller than pixels.
@@ -198,9 +205,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     for (uint32_t part = 0; part < parts; ++part) cursor[uint64_t(part) * stride + tile_count] = total_entries + part;
     if (binned.capacity() < total_entries + parts) {
       binned = {};  // no copy of the old contents
+      workspace.binned_room = {};
       reserve_in_huge_pages(binned, std::max<uint64_t>(total_entries + parts, binning_room + binning_room / 4));
     }
     binned.resize(total_entries + parts);  // not zeroed, as `bounds`
+    fault_in_ahead(binned, total_entries + parts, workspace.binned_room);
     for_each_part([&](uint32_t part) {
       uint64_t* next = cursor.data() + uint64_t(part) * stride;
       const auto [begin, end] = part_range(part);
@@ -483,6 +492,15 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   };
   const size_t full_chunk = std::max<size_t>(1, workspace.chunk_visits);
   size_t chunk_limit = prefetch ? full_chunk : std::min<size_t>(full_chunk, 4096);
+  // The traversal's next chunk goes into `order`: its pages mapped as far as the chunk can reach
+  // (its limit and one plane more).
+  // The two lists trade places (and their mapped rooms with them) as chunks are handed on.
+  auto map_order_ahead = [&] { fault_in_ahead(order, chunk_limit + kPlaneRoom, workspace.order_room); };
+  auto swap_lists = [&] {
+    std::swap(ready, order);
+    std::swap(workspace.ready_room, workspace.order_room);
+  };
+  map_order_ahead();
   // Draws everything pending, in traversal order.
   auto draw_pending = [&] {
     finish_drawing();
@@ -496,10 +514,11 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     if (!prefetch) {
       finish_drawing();  // the task has drawn and emptied `ready`
       drawn += order.size();
-      std::swap(ready, order);
+      swap_lists();
       drawing_ready = true;
       drawing.run([&] { draw(ready); });
       chunk_limit = std::min(full_chunk, 2 * chunk_limit);
+      map_order_ahead();
       return;
     }
     uint64_t last = ~0ull;
@@ -513,7 +532,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     }
     drawn += ready.size();
     draw(ready);
-    std::swap(ready, order);
+    swap_lists();
+    map_order_ahead();
   };
   // Layer-level occlusion: before layer l, test the pixels under the bounding rectangle of all
   // cells from layer l inwards; a stale buffer (cells still pending) only makes the test more

@@ -5,6 +5,7 @@
 #include <array>
 #include <vector>
 
+#include "core/huge_pages.h"
 #include "core/uninitialised_allocator.h"
 #include "layers/matryoshka_layers.h"
 #include "render/camera.h"
@@ -38,6 +39,8 @@ struct MatryoshkaWorkspace {
   uint32_t early_draw_rest = 0;                   // frames left whose layer tests do not draw early
   uint32_t block_test_rest[2] = {0, 0};           // frames left without block tests, near and far planes
   size_t chunk_visits = size_t(1) << 16;          // traversal visits drawn per chunk (16 bytes each)
+  // How much of order, ready, bounds and binned has had its pages mapped ahead (fault_in_ahead).
+  MappedRoom order_room, ready_room, bounds_room, binned_room;
 };
 void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layers, const Camera& camera,
                              const Scene& scene, Image& image, FrameStats& stats, MatryoshkaWorkspace& workspace);
