@@ -66,5 +66,37 @@ TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
   EXPECT_THROW(open.set_scene(other), Error);
 }
 
+// The viewer's drag frames are smaller than its still ones, drawn into the same image: a frame
+// into storage left larger by an earlier one is the frame a fresh session draws.
+TEST(RenderSession, FramesOfChangingSizesInOneImageAreFreshSessionsFrames) {
+  testing::ScratchDirectory dir;
+  GenerateOptions g;
+  g.field = Field::torus;
+  g.dims = {40, 36, 33};
+  g.brick_edge = 8;
+  generate_volume(dir.path("t.vol"), g);
+  TreeBuildOptions o;
+  o.show_progress = false;
+  build_tree_file(dir.path("t.vol"), dir.path("t.tree"), o);
+  Scene scene;
+  scene.volume_path = dir.path("t.vol");
+  scene.surfaces = {Surface{128, {0.9f, 0.5f, 0.3f}, 1.0f}};
+  RenderSession open(scene);
+  FrameResult frame;  // one image for every size, as the viewer keeps it
+  const std::pair<uint32_t, uint32_t> sizes[] = {{96, 96}, {48, 48}, {50, 37}, {96, 96}, {97, 20}, {120, 100}, {30, 90}};
+  for (const auto& [w, h] : sizes) {
+    CameraSpec camera = scene.camera;
+    camera.width = w, camera.height = h;
+    camera.azimuth = 40;
+    open.render(camera, frame);
+    RenderSession fresh(scene);
+    const FrameResult expected = fresh.render(camera);
+    ASSERT_EQ(frame.image.width, w);
+    ASSERT_EQ(frame.image.height, h);
+    EXPECT_EQ(frame.image.rgba, expected.image.rgba) << w << "x" << h;
+    EXPECT_EQ(frame.image.depth, expected.image.depth) << w << "x" << h;
+  }
+}
+
 }  // namespace
 }  // namespace matryoshka

@@ -58,8 +58,16 @@ inline bool rows_cover(const uint32_t* rows, int32_t j0, int32_t j1, uint32_t sp
 
 void reset_image(Image& image, uint32_t width, uint32_t height) {
   if (image.width != width || image.height != height) {
-    image = Image(width, height);
-    return;
+    // Smaller than the storage held (the viewer's drag frames between full-size ones): reused,
+    // rather than a fresh image's memory mapped each time the size changes back and forth.
+    const uint64_t n = uint64_t(width) * height;
+    if (image.rgba.capacity() < 4 * n || image.depth.capacity() < n) {
+      image = Image(width, height);
+      return;
+    }
+    image.width = width, image.height = height;
+    image.rgba.resize(4 * n);
+    image.depth.resize(n);
   }
   // 24 bytes a pixel (6 MB at 512²): in parallel, by bands of rows.
   const uint64_t pixels = uint64_t(width) * height, band = uint64_t(width) * 64;
