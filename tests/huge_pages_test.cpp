@@ -2,8 +2,8 @@
 // the renderer's first frame after an isovalue with more active cells takes no page faults on
 // its buffers. Residency is read back from the kernel (mincore), not from our own bookkeeping.
 #include <gtest/gtest.h>
-#include <sys/mman.h>
 #include <linux/perf_event.h>
+#include <sys/mman.h>
 #include <sys/syscall.h>
 #include <tbb/global_control.h>
 #include <unistd.h>

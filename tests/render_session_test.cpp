@@ -24,8 +24,8 @@ std::vector<uint8_t> decode_png_file(const std::string& path) {
   return pixels;
 }
 
-TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
-  testing::ScratchDirectory dir;
+// t.vol, a small torus, and its tree t.tree.
+void make_torus(const testing::ScratchDirectory& dir) {
   GenerateOptions g;
   g.field = Field::torus;
   g.dims = {40, 36, 33};
@@ -34,6 +34,11 @@ TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
   TreeBuildOptions o;
   o.show_progress = false;
   build_tree_file(dir.path("t.vol"), dir.path("t.tree"), o);
+}
+
+TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
+  testing::ScratchDirectory dir;
+  make_torus(dir);
 
   Scene first;
   first.volume_path = dir.path("t.vol");
@@ -70,14 +75,7 @@ TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
 // into storage left larger by an earlier one is the frame a fresh session draws.
 TEST(RenderSession, FramesOfChangingSizesInOneImageAreFreshSessionsFrames) {
   testing::ScratchDirectory dir;
-  GenerateOptions g;
-  g.field = Field::torus;
-  g.dims = {40, 36, 33};
-  g.brick_edge = 8;
-  generate_volume(dir.path("t.vol"), g);
-  TreeBuildOptions o;
-  o.show_progress = false;
-  build_tree_file(dir.path("t.vol"), dir.path("t.tree"), o);
+  make_torus(dir);
   Scene scene;
   scene.volume_path = dir.path("t.vol");
   scene.surfaces = {Surface{128, {0.9f, 0.5f, 0.3f}, 1.0f}};
