@@ -43,10 +43,10 @@ struct MappedRoom {
 // (all of it when the storage moved; a caller that frees a buffer and allocates it again resets
 // the room, since the new storage may have the old address), so a buffer written a little
 // further each frame costs nothing the next time. Callers ask for what they are about to write,
-// so the memory is what the writes would take anyway. Where the kernel has no MADV_POPULATE_WRITE (before Linux
-// 5.14) the writes take their faults as before. A buffer in huge pages (reserve_in_huge_pages)
-// is left to its faults, one per 2 MiB: mapping a 1024^2 frame's 24 MB ahead made the first
-// frame slower (20.7 against 17.6 ms), not faster.
+// so the memory is what the writes would take anyway. Where the kernel has no
+// MADV_POPULATE_WRITE (before Linux 5.14) the writes take their faults as before. A buffer in
+// huge pages (reserve_in_huge_pages) is left to its faults, one per 2 MiB: mapping a 1024^2
+// frame's 24 MB ahead made the first frame slower (20.7 against 17.6 ms), not faster.
 inline void fault_in_ahead(const void* data, uint64_t bytes, MappedRoom& room) {
   if (data != room.data) room = {data, 0};
   if (bytes <= room.bytes) return;

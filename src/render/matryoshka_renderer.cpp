@@ -166,7 +166,7 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
     // Each buffer's pages mapped before they are written (a fault each otherwise), as far as this
     // chunk writes: a frame that fills more of them than any before, such as the first after an
     // isovalue with more active cells, took one per 4 KiB (aneurism q=56 after q=120: 300, its
-    // first frame 1.2 ms slower).
+    // first frame 6.8-7.8 ms against 5.8-5.9 now).
     fault_in_ahead(bounds, chunk.size(), workspace.bounds_room);
     // Per part, a count (then write position) per tile and one more slot, where cells that cover
     // no pixel centre go: binning has no branch on it, which would mispredict where cells are
@@ -501,8 +501,8 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   const size_t full_chunk = std::max<size_t>(1, workspace.chunk_visits);
   size_t chunk_limit = prefetch ? full_chunk : std::min<size_t>(full_chunk, 4096);
   // The traversal's next chunk goes into `order`: its pages mapped as far as the chunk can reach
-  // (its limit and one plane more).
-  // The two lists trade places (and their mapped rooms with them) as chunks are handed on.
+  // (its limit and one plane more). The two lists trade places, and their mapped rooms with them,
+  // as chunks are handed on.
   auto map_order_ahead = [&] { fault_in_ahead(order, chunk_limit + kPlaneRoom, workspace.order_room); };
   auto swap_lists = [&] {
     std::swap(ready, order);
