@@ -57,26 +57,37 @@ TEST(FaultInAhead, MapsThePagesAskedForAndKeepsTheirContents) {
   EXPECT_TRUE(resident(p, pages)[0]);
   EXPECT_FALSE(resident(p, pages)[1]);
 
+  const uint64_t storage = 44 * kPage;  // the buffer: pages 0..43 of the mapping
   MappedRoom room;
-  fault_in_ahead(p, 20 * kPage + 1, room);  // into page 20
+  fault_in_ahead(p, storage, 20 * kPage + 1, room);  // into page 20
   std::vector<bool> r = resident(p, pages);
   for (uint64_t k = 0; k < pages; ++k) EXPECT_EQ(r[k], k <= 20) << "page " << k;
   EXPECT_EQ(room.data, p);
   EXPECT_EQ(room.bytes, 20 * kPage + 1);
   for (uint64_t k = 0; k < 100; ++k) ASSERT_EQ(p[k], char(k + 1)) << "byte " << k << " kept";
 
-  fault_in_ahead(p, 5 * kPage, room);  // less than mapped: nothing to do, the room stays
+  fault_in_ahead(p, storage, 5 * kPage, room);  // less than mapped: nothing to do, the room stays
   EXPECT_EQ(room.bytes, 20 * kPage + 1);
-  fault_in_ahead(p, 40 * kPage, room);  // further: pages 21..39 too
+  fault_in_ahead(p, storage, 40 * kPage, room);  // further: pages 21..39 too
   r = resident(p, pages);
   for (uint64_t k = 0; k < pages; ++k) EXPECT_EQ(r[k], k < 40) << "page " << k;
+  fault_in_ahead(p, storage, 60 * kPage, room);  // past the storage: no further than its end
+  EXPECT_EQ(room.bytes, storage);
+  r = resident(p, pages);
+  for (uint64_t k = 0; k < pages; ++k) EXPECT_EQ(r[k], k < 44) << "page " << k;
 
   // Storage that moved starts over: its room says nothing about the new pages.
-  fault_in_ahead(p + 48 * kPage, kPage, room);
+  fault_in_ahead(p + 48 * kPage, 8 * kPage, kPage, room);
   EXPECT_EQ(room.data, p + 48 * kPage);
   EXPECT_EQ(room.bytes, kPage);
   EXPECT_TRUE(resident(p, pages)[48]);
   EXPECT_FALSE(resident(p, pages)[49]);
+  // So does storage at the same address with another capacity (a buffer reallocated twice).
+  fault_in_ahead(p + 48 * kPage, 16 * kPage, 2 * kPage, room);
+  EXPECT_EQ(room.capacity, 16 * kPage);
+  EXPECT_EQ(room.bytes, 2 * kPage);
+  EXPECT_TRUE(resident(p, pages)[49]);
+  EXPECT_FALSE(resident(p, pages)[50]);
   ::munmap(p, pages * kPage);
 }
 
@@ -127,7 +138,7 @@ class ThreadPageFaults {
 // thread's.
 TEST(FaultInAhead, FirstFrameAfterALargerQueryTakesFewPageFaults) {
   if (!kernel_populates()) GTEST_SKIP() << "this kernel has no MADV_POPULATE_WRITE";
-  if (kAddressSanitizer) GTEST_SKIP() << "AddressSanitizer's shadow memory takes faults of its own";
+  if (kAddressSanitizer || kThreadSanitizer) GTEST_SKIP() << "a sanitizer's shadow memory takes faults of its own";
   ThreadPageFaults faults;
   if (!faults.available()) GTEST_SKIP() << "no software perf events here (perf_event_paranoid)";
   tbb::global_control one_thread(tbb::global_control::max_allowed_parallelism, 1);

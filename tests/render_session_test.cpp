@@ -72,7 +72,8 @@ TEST(RenderSession, SetSceneRendersWhatAFreshSessionRenders) {
 }
 
 // The viewer's drag frames are smaller than its still ones, drawn into the same image: a frame
-// into storage left larger by an earlier one is the frame a fresh session draws.
+// into storage left larger by an earlier one is the frame a fresh session draws, and storage
+// much larger than the frame is not kept.
 TEST(RenderSession, FramesOfChangingSizesInOneImageAreFreshSessionsFrames) {
   testing::ScratchDirectory dir;
   make_torus(dir);
@@ -81,7 +82,8 @@ TEST(RenderSession, FramesOfChangingSizesInOneImageAreFreshSessionsFrames) {
   scene.surfaces = {Surface{128, {0.9f, 0.5f, 0.3f}, 1.0f}};
   RenderSession open(scene);
   FrameResult frame;  // one image for every size, as the viewer keeps it
-  const std::pair<uint32_t, uint32_t> sizes[] = {{96, 96}, {48, 48}, {50, 37}, {96, 96}, {97, 20}, {120, 100}, {30, 90}};
+  const std::pair<uint32_t, uint32_t> sizes[] = {{96, 96}, {48, 48}, {50, 37}, {96, 96}, {97, 20},
+                                                  {120, 100}, {30, 90}, {10, 10}, {120, 100}};
   for (const auto& [w, h] : sizes) {
     CameraSpec camera = scene.camera;
     camera.width = w, camera.height = h;
@@ -93,6 +95,8 @@ TEST(RenderSession, FramesOfChangingSizesInOneImageAreFreshSessionsFrames) {
     ASSERT_EQ(frame.image.height, h);
     EXPECT_EQ(frame.image.rgba, expected.image.rgba) << w << "x" << h;
     EXPECT_EQ(frame.image.depth, expected.image.depth) << w << "x" << h;
+    // Storage is reused down to a 32nd of what it holds, then given back.
+    EXPECT_LE(frame.image.depth.capacity(), 32 * uint64_t(w) * h) << w << "x" << h;
   }
 }
 

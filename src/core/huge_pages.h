@@ -31,9 +31,12 @@ void reserve_in_huge_pages(std::vector<T, Allocator>& v, uint64_t n) {
   if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
 }
 
-// How much of a buffer's storage fault_in_ahead() has had mapped: its first `bytes` from `data`.
+// How much of a buffer's storage fault_in_ahead() has had mapped: its first `bytes` from `data`,
+// storage of `capacity` bytes (both tell new storage from the old: a buffer reallocated twice
+// between two calls may be back at an address it had).
 struct MappedRoom {
   const void* data = nullptr;
+  uint64_t capacity = 0;
   uint64_t bytes = 0;
 };
 
@@ -42,13 +45,16 @@ struct MappedRoom {
 // 0.7 ms here, against 12 ms of faults. Only the part past what `room` says is mapped already
 // (all of it when the storage moved; a caller that frees a buffer and allocates it again resets
 // the room, since the new storage may have the old address), so a buffer written a little
-// further each frame costs nothing the next time. Callers ask for what they are about to write,
-// so the memory is what the writes would take anyway. Where the kernel has no
-// MADV_POPULATE_WRITE (before Linux 5.14) the writes take their faults as before. A buffer in
-// huge pages (reserve_in_huge_pages) is left to its faults, one per 2 MiB: mapping a 1024^2
-// frame's 24 MB ahead made the first frame slower (20.7 against 17.6 ms), not faster.
-inline void fault_in_ahead(const void* data, uint64_t bytes, MappedRoom& room) {
-  if (data != room.data) room = {data, 0};
+// further each frame costs nothing the next time. Callers ask for what they are about to write
+// (or, for a list whose length is known only as it is written, about as far as it goes), so the
+// memory is about what the writes would take anyway. Where the kernel has no
+// MADV_POPULATE_WRITE (before Linux 5.14) the writes take their faults as before. A buffer of
+// the size reserve_in_huge_pages gives huge pages (kHugePageBuffer or more) is left to its
+// faults, one per 2 MiB where it has them: mapping a 1024^2 frame's 24 MB ahead made the first
+// frame slower (20.7 against 17.6 ms), not faster.
+inline void fault_in_ahead(const void* data, uint64_t capacity, uint64_t bytes, MappedRoom& room) {
+  if (data != room.data || capacity != room.capacity) room = {data, capacity, 0};
+  bytes = std::min(bytes, capacity);
   if (bytes <= room.bytes) return;
   constexpr uintptr_t kPage = 4096;
   const uintptr_t begin = (reinterpret_cast<uintptr_t>(data) + room.bytes) & ~(kPage - 1);
@@ -62,8 +68,9 @@ inline void fault_in_ahead(const void* data, uint64_t bytes, MappedRoom& room) {
 }
 template <typename T, typename Allocator>
 void fault_in_ahead(const std::vector<T, Allocator>& v, uint64_t n, MappedRoom& room) {
-  if (v.capacity() * sizeof(T) >= kHugePageBuffer) return;
-  fault_in_ahead(v.data(), std::min<uint64_t>(n, v.capacity()) * sizeof(T), room);
+  const uint64_t capacity = uint64_t(v.capacity()) * sizeof(T);
+  if (capacity >= kHugePageBuffer) return;
+  fault_in_ahead(v.data(), capacity, std::min<uint64_t>(n, v.capacity()) * sizeof(T), room);
 }
 
 }  // namespace matryoshka

@@ -30,7 +30,8 @@ static_assert(kTile == 32);  // and <= 256, so that ProjectedCell holds a box in
 // (a smaller value tests more often and costs a tile pass each time).
 constexpr size_t kCullingFlushVisits = size_t(1) << 13;
 constexpr uint64_t kCullingMinimumEntries = 2048;
-// What a chunk's traversal list may hold past its limit: the traversal appends a plane at a time.
+// Room for what a chunk's traversal list takes past its limit before it is handed on (the
+// traversal hands chunks on between layers, so a layer's planes; a larger layer grows the list).
 constexpr size_t kPlaneRoom = 16384;
 constexpr uint32_t kEarlyDrawRest = 7;  // frames without early drawing after one where it saved nothing
 constexpr uint64_t kBlockTestPassRate = 8;  // block tests rest where fewer than 1 in this many pass
@@ -58,10 +59,13 @@ inline bool rows_cover(const uint32_t* rows, int32_t j0, int32_t j1, uint32_t sp
 
 void reset_image(Image& image, uint32_t width, uint32_t height) {
   if (image.width != width || image.height != height) {
-    // Smaller than the storage held (the viewer's drag frames between full-size ones): reused,
-    // rather than a fresh image's memory mapped each time the size changes back and forth.
+    // Smaller than the storage held, down to a 32nd of it (the viewer's half- and quarter-size
+    // drag frames between full-size ones, a 16th of them with room for rounding): reused, rather
+    // than a fresh image's memory mapped each time the size changes back and forth. Much smaller
+    // (a window made smaller for good): a fresh image, so that the old one's memory is given back.
     const uint64_t n = uint64_t(width) * height;
-    if (image.rgba.capacity() < 4 * n || image.depth.capacity() < n) {
+    const uint64_t held = std::min<uint64_t>(image.rgba.capacity() / 4, image.depth.capacity());
+    if (held < n || held > 32 * n) {
       image = Image(width, height);
       return;
     }
@@ -500,9 +504,9 @@ void render_matryoshka_frame(const Volume& volume, const MatryoshkaLayers& layer
   };
   const size_t full_chunk = std::max<size_t>(1, workspace.chunk_visits);
   size_t chunk_limit = prefetch ? full_chunk : std::min<size_t>(full_chunk, 4096);
-  // The traversal's next chunk goes into `order`: its pages mapped as far as the chunk can reach
-  // (its limit and one plane more). The two lists trade places, and their mapped rooms with them,
-  // as chunks are handed on.
+  // The traversal's next chunk goes into `order`: its pages mapped as far as the chunk mostly
+  // reaches (its limit and kPlaneRoom more; pages past that take their faults). The two lists
+  // trade places, and their mapped rooms with them, as chunks are handed on.
   auto map_order_ahead = [&] { fault_in_ahead(order, chunk_limit + kPlaneRoom, workspace.order_room); };
   auto swap_lists = [&] {
     std::swap(ready, order);
