@@ -19,15 +19,14 @@ constexpr uint64_t kHugePageBuffer = 2 * kHugePage;  // the smallest buffer give
 // buffer is large. The spare 2 MiB lets the aligned range cover the whole buffer.
 template <typename T, typename Allocator>
 void reserve_in_huge_pages(std::vector<T, Allocator>& v, uint64_t n) {
-  constexpr uint64_t kHuge = kHugePage;
   if (v.capacity() >= n) return;
   if (n * sizeof(T) < kHugePageBuffer) {
     v.reserve(n);
     return;
   }
-  v.reserve(n + kHuge / sizeof(T));
-  const uintptr_t begin = (reinterpret_cast<uintptr_t>(v.data()) + kHuge - 1) & ~uintptr_t(kHuge - 1);
-  const uintptr_t end = reinterpret_cast<uintptr_t>(v.data() + v.capacity()) & ~uintptr_t(kHuge - 1);
+  v.reserve(n + kHugePage / sizeof(T));
+  const uintptr_t begin = (reinterpret_cast<uintptr_t>(v.data()) + kHugePage - 1) & ~uintptr_t(kHugePage - 1);
+  const uintptr_t end = reinterpret_cast<uintptr_t>(v.data() + v.capacity()) & ~uintptr_t(kHugePage - 1);
   if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
 }
 

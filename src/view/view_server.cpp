@@ -252,8 +252,7 @@ uint64_t session_bytes(const RenderSession& session, const FrameResult& frame, u
   const uint64_t pixels = uint64_t(width) * height;
   // Float RGBA + double depth kept in the frame (at the size of the storage it holds, which a
   // smaller drag frame reuses), 8-bit RGBA and the encoded copy while encoding.
-  const uint64_t held = std::max<uint64_t>(uint64_t(frame.image.width) * frame.image.height, frame.image.depth.capacity());
-  const uint64_t image = std::max<uint64_t>(pixels, held) * (16 + 8 + 4 + 4);
+  const uint64_t image = std::max<uint64_t>(pixels, frame.image.depth.capacity()) * (16 + 8 + 4 + 4);
   return session.layer_bytes() + image + (4ull << 20);
 }
 
