@@ -217,13 +217,13 @@ TEST(Lod, AutomaticLevelFollowsTheProjectedCellSize) {
     s.camera.zoom = zoom;
     RenderSession session(s);
     ASSERT_EQ(session.level_count(), 4u);
-    // Independent answer: a level-0 cell spans 1/|du| pixels (spacing 1); the level is the largest
-    // k <= 3 with 2^k / |du| <= 1.
+    // Independent answer: a level-0 cell spans 1/|du| pixels (spacing 1); the level is the smallest
+    // k <= 3 with 2^k / |du| >= 1, or 3 when none is.
     const Camera c = make_camera(s.camera, session.volume().dims(), session.volume().header().spacing);
     const double cell_pixels = 1 / length(c.du);
-    uint32_t expected = 0;
-    for (uint32_t k = 1; k <= 3; ++k)
-      if (std::ldexp(cell_pixels, int(k)) <= 1) expected = k;
+    uint32_t expected = 3;
+    for (uint32_t k = 3; k-- > 0;)
+      if (std::ldexp(cell_pixels, int(k)) >= 1) expected = k;
     const FrameResult f = session.render(s.camera);
     EXPECT_EQ(f.level, expected) << "zoom " << zoom << ", cell " << cell_pixels << " px";
     EXPECT_LE(f.level, previous);
@@ -404,7 +404,7 @@ TEST(Lod, SessionsShareOneOpenedLevelStack) {
   auto levels = std::make_shared<const LevelStack>(open_levels(*volume, true));
   ASSERT_EQ(levels->count(), 3u);
   Scene scene = sphere_scene(path);
-  scene.camera.zoom = 0.5;  // cells of a quarter pixel: level 2
+  scene.camera.zoom = 0.5;  // cells of a quarter pixel: level 2, the coarsest there is
   RenderSession own(scene);
   const FrameResult expected = own.render(scene.camera);
   ASSERT_EQ(expected.level, 2u);
@@ -457,10 +457,15 @@ TEST(Lod, BadLevelCountsAreRefused) {
   EXPECT_THROW(pyramid_dims({64, 64, 64}, 7), Error);  // 2 voxels cannot halve
   EXPECT_EQ(coarser_dims({2, 1, 3}), (Dims{2, 1, 2}));
   EXPECT_EQ(coarser_dims({6, 5, 4}), (Dims{4, 3, 3}));
-  EXPECT_EQ(choose_level(0.1, 4, 1), 3u);
-  EXPECT_EQ(choose_level(0.3, 4, 1), 1u);
+  EXPECT_EQ(choose_level(0.1, 4, 1), 3u);   // 0.8 pixel at level 3, the coarsest there is
+  EXPECT_EQ(choose_level(0.2, 4, 1), 3u);   // 1.6 pixels at level 3
+  EXPECT_EQ(choose_level(0.3, 4, 1), 2u);   // 1.2 pixels at level 2, 0.6 at level 1
   EXPECT_EQ(choose_level(1.2, 4, 1), 0u);
-  EXPECT_EQ(choose_level(0.5, 4, 1), 1u);  // exactly one pixel is accepted
+  EXPECT_EQ(choose_level(0.99, 4, 1), 1u);  // a level-0 cell just under a pixel is left out
+  EXPECT_EQ(choose_level(0.5, 4, 1), 1u);   // exactly one pixel is large enough
+  EXPECT_EQ(choose_level(0.25, 4, 2), 3u);
+  EXPECT_EQ(choose_level(0.3, 4, 0.5), 1u);
+  EXPECT_EQ(choose_level(0.1, 1, 1), 0u);   // no levels: level 0
 }
 
 }  // namespace

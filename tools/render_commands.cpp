@@ -51,9 +51,11 @@ void add_render_flags(CLI::App* sub, RenderFlags& f) {
   sub->add_option("--level", f.level, "Draw this level of detail (0 = full resolution; built by preprocess --levels)")
       ->check(CLI::NonNegativeNumber);
   sub->add_option("--lod", f.lod,
-                  "auto (default when levels exist): per frame the coarsest level whose cells span at most "
+                  "auto (default when levels exist): per frame the finest level whose cells span at least "
                   "--lod-pixels pixels | off: level 0");
-  sub->add_option("--lod-pixels", f.lod_pixels, "Largest cell size, in pixels, --lod auto accepts (default 1)");
+  sub->add_option("--lod-pixels", f.lod_pixels,
+                  "Smallest cell size, in pixels, --lod auto draws: cells smaller than this are left out for a "
+                  "coarser level's (default 1)");
   sub->add_option("--orbit", f.orbit, "Render N frames around the volume and report time per frame");
   sub->add_option("--threads", f.threads, "Worker threads (0 = all cores)");
   sub->add_flag("--json", f.json, "Print the JSON report");

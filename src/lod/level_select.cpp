@@ -12,10 +12,10 @@ double level0_cell_pixels(const Camera& c, const std::array<double, 3>& spacing)
   return pixel_world > 0 ? edge / pixel_world : 0;
 }
 
-uint32_t choose_level(double cell_pixels, uint32_t level_count, double max_pixels) {
+uint32_t choose_level(double cell_pixels, uint32_t level_count, double min_pixels) {
   uint32_t k = 0;
-  // A relative tolerance so that a cell of exactly max_pixels is not lost to rounding.
-  while (k + 1 < level_count && cell_pixels * double(uint64_t(1) << (k + 1)) <= max_pixels * (1 + 1e-9)) ++k;
+  // A relative tolerance so that a cell of exactly min_pixels counts as large enough despite rounding.
+  while (k + 1 < level_count && cell_pixels * double(uint64_t(1) << k) < min_pixels * (1 - 1e-9)) ++k;
   return k;
 }
 

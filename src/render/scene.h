@@ -28,8 +28,8 @@ enum class RendererKind { matryoshka, reference, raycast };
 bool parse_renderer(const std::string& name, RendererKind& out);
 const char* renderer_name(RendererKind kind);
 
-// Levels of detail (formats/levels.md): `automatic` picks per frame the coarsest level whose
-// cells span at most `pixels` pixels (level 0 when the volume has no levels); `off` always draws
+// Levels of detail (formats/levels.md): `automatic` picks per frame the finest level whose cells
+// span at least `pixels` pixels (level 0 when the volume has no levels); `off` always draws
 // level 0; `fixed` draws `level` (level 0, with a warning, when that level is not available).
 enum class LodMode { automatic, off, fixed };
 bool parse_lod_mode(const std::string& name, LodMode& out);  // "auto", "off"

@@ -32,9 +32,11 @@ TEST(LodCli, PreprocessLevelsRenderAndFallBack) {
   EXPECT_EQ(p["pyramid"]["levels"][1]["dims"], nlohmann::json::array({17, 17, 17}));
   for (const char* f : {"s.levels", "s.L1.vol", "s.L1.tree", "s.L2.vol", "s.L2.tree"}) EXPECT_TRUE(fs::exists(dir.path(f))) << f;
   const std::string render = "render " + vol + " --iso 128 --size 48 --json -o " + dir.path("r.png");
-  // 48 pixels for 64 cells: auto takes level 1 (cells of 2 voxels span ~0.8 pixel).
+  // 48 pixels for 64 cells: auto takes level 2, the first whose cells span a pixel (cells of 2
+  // voxels span ~0.8 pixel, of 4 voxels ~1.6); --lod-pixels 0.5 takes level 1.
   nlohmann::json r = json_of(run_cli(render));
-  EXPECT_EQ(r["frames"][0]["level"], 1);
+  EXPECT_EQ(r["frames"][0]["level"], 2);
+  EXPECT_EQ(json_of(run_cli(render + " --lod-pixels 0.5"))["frames"][0]["level"], 1);
   EXPECT_EQ(r["lod"]["levels"], 3);
   EXPECT_TRUE(r["warnings"].empty());
   EXPECT_EQ(json_of(run_cli(render + " --level 2"))["frames"][0]["level"], 2);
@@ -85,9 +87,10 @@ TEST(LodCli, BenchLodWritesTableJsonAndPlot) {
   EXPECT_EQ(levels[0]["silhouette_mismatch_percent"], 0.0);
   EXPECT_GT(levels[0]["active_cells"].get<uint64_t>(), levels[1]["active_cells"].get<uint64_t>());
   // 24 pixels across a generic view of 47 cells: a level-0 cell spans about a third of a pixel,
-  // so auto takes level 1 (two thirds).
-  EXPECT_EQ(j["isovalues"][0]["auto_level"].get<int>(), 1);
-  EXPECT_TRUE(levels[1]["auto"].get<bool>());
+  // so auto takes level 2 (four thirds), the first whose cells span a pixel.
+  EXPECT_EQ(j["isovalues"][0]["auto_level"].get<int>(), 2);
+  EXPECT_TRUE(levels[2]["auto"].get<bool>());
+  EXPECT_FALSE(levels[1]["auto"].get<bool>());
 }
 
 }  // namespace
